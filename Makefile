@@ -1,0 +1,52 @@
+# EgoZero. Every target creates .venv first when it is missing.
+PY      := .venv/bin/python
+EGO     := .venv/bin/egozero
+TASK    ?= bread
+EPISODES ?=
+WORKERS ?=
+SCHEDULER ?= local
+RECORDINGS ?=
+ARGS    ?=
+export MUJOCO_GL ?= egl
+
+EP_ARG  := $(if $(EPISODES),--episodes $(EPISODES),)
+WK_ARG  := $(if $(WORKERS),--workers $(WORKERS),)
+REC_ARG := $(if $(RECORDINGS),--recordings $(RECORDINGS),)
+
+.PHONY: setup test record dataset stage train eval bench clean
+
+.venv/.installed: pyproject.toml constraints.txt
+	test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e .
+	# Meta's Aria readers: --no-deps (their full dependencies pull in jupyter and rerun, +1.1 GB)
+	$(PY) -m pip install -q --no-deps projectaria-tools==2.3.0
+	touch $@
+
+setup: .venv/.installed
+
+test: .venv/.installed
+	$(PY) -m pytest -q tests $(ARGS)
+
+record: .venv/.installed
+	$(EGO) record --task $(TASK) $(EP_ARG) $(WK_ARG) $(ARGS)
+
+dataset: .venv/.installed
+	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) $(ARGS)
+
+# Re-run one stage (and whatever it needs that is not cached), nothing downstream.
+stage: .venv/.installed
+	@test -n "$(STAGE)" || (echo "usage: make stage STAGE=<name> TASK=<task>"; exit 2)
+	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) --force $(STAGE) --only $(STAGE) $(ARGS)
+
+train: .venv/.installed
+	$(EGO) train --task $(TASK) $(ARGS)
+
+eval: .venv/.installed
+	$(EGO) eval --task $(TASK) $(ARGS)
+
+bench: .venv/.installed
+	$(PY) -m benchmarks.run $(ARGS)
+
+clean:
+	rm -rf cache recordings runs bench_out datasets/*/dataset.zarr datasets/*/runs datasets/*/report .pytest_cache

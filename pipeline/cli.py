@@ -1,0 +1,189 @@
+"""``egozero``: the command line.
+
+    egozero dataset --task T [--episodes N] [--recordings DIR] [--set stage.param=value ...]
+                    [--force STAGE] [--only STAGE] [--scheduler local|sync|tcp://H:P] [--workers N] [--dry-run]
+    egozero status  --task T
+    egozero cache gc [--dry-run]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from .stage import split_overrides
+from .tasks import Layout, load_task
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True)
+    p.add_argument("--root", default=None, help="project root (default: . or $EGOZERO_ROOT)")
+    p.add_argument("--recordings", default=None, help="recordings folder (default: recordings/<task>)")
+    p.add_argument("--episodes", type=int, default=None, help="use the first N recordings")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="STAGE.PARAM=VALUE")
+    p.add_argument("--dag", default=None, help="module:function building the DAG (default: from the task spec)")
+
+
+def _config(args: argparse.Namespace, dry_run: bool):
+    from .runner import RunConfig, load_dag
+
+    layout = Layout.from_env(args.root)
+    spec = load_task(layout, args.task)
+    dag_ref = args.dag or spec.dag
+    dag = load_dag(dag_ref)
+    overrides = split_overrides(spec.param_sets() + list(args.sets), dag.names)
+    return layout, spec, RunConfig(
+        task=args.task, dag_ref=dag_ref,
+        recordings=str(Path(args.recordings).resolve()) if args.recordings else str(layout.recordings(args.task)),
+        cache_root=str(layout.cache), dataset_dir=str(layout.dataset_dir(args.task)), overrides=overrides,
+        force=tuple(getattr(args, "force", []) or ()), only=getattr(args, "only", None), episodes=args.episodes,
+        scheduler=getattr(args, "scheduler", "sync"), workers=getattr(args, "workers", None), dry_run=dry_run,
+        progress=not getattr(args, "quiet", False),
+    )
+
+
+def _table(rows: list[list[Any]], head: list[str]) -> str:
+    cols = [head] + [[str(c) for c in r] for r in rows]
+    w = [max(len(r[i]) for r in cols) for i in range(len(head))]
+    line = lambda r: "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(head), "  ".join("-" * x for x in w)] + [line(r) for r in cols[1:]])
+
+
+def summary(manifest: dict[str, Any]) -> str:
+    rows = []
+    for n, s in manifest["stages"].items():
+        rows.append([n, len(s["computed"]), len(s["cached"]), len(s["dropped"]), len(s["failed"]),
+                     len(s["skipped"]), f"{s['task_seconds']:.1f}"])
+    out = [_table(rows, ["stage", "computed", "cached", "dropped", "failed", "skipped", "task s"])]
+    out.append(f"wall {manifest['wall_s']:.1f} s on {manifest['executor']}")
+    if manifest.get("published"):
+        p = manifest["published"]
+        out.append(f"store {p['path']}: {p['episodes']} episodes ({'written' if p['written'] else 'unchanged'})")
+    for f in manifest["failed"]:
+        out.append(f"FAILED {f['stage']} / {f['episode']}: {f['error']}")
+    return "\n".join(out)
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from .runner import Runner
+
+    layout, spec, cfg = _config(args, dry_run=args.dry_run)
+    if args.record and spec.simulated and not args.recordings and not args.dry_run:
+        from sim_eval.record import ensure_recordings
+
+        ensure_recordings(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
+    m = Runner(cfg).run()
+    if args.dry_run:
+        for n, s in m["stages"].items():
+            plan = s["plan"]
+            print(f"{n}: {len(plan)} to compute, {len(s['cached'])} cached")
+            reasons: dict[str, list[str]] = {}
+            for p in plan:
+                reasons.setdefault(p["reason"], []).append(p["episode"])
+            for r, es in reasons.items():
+                print(f"    {len(es):4d} x {r}  ({', '.join(es[:4])}{' ...' if len(es) > 4 else ''})")
+        return 0
+    print(summary(m))
+    if m["failed"]:
+        print(f"{len(m['failed'])} (stage, episode) failed; details in {cfg.dataset_dir}/runs/", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from .runner import Runner, latest_manifest
+
+    layout, spec, cfg = _config(args, dry_run=True)
+    cfg.progress = False
+    prev = latest_manifest(Path(cfg.dataset_dir)) or {"stages": {}}
+    m = Runner(cfg).run()
+    rows = []
+    for n, s in m["stages"].items():
+        stale = sum(1 for p in s["plan"] if p["reason"] not in ("new episode", "stage never run"))
+        failed = len(prev["stages"].get(n, {}).get("failed", []))
+        rows.append([n, len(s["cached"]), len(s["plan"]), stale, failed])
+    print(_table(rows, ["stage", "cached", "to compute", "of which stale", "failed last run"]))
+    store = Path(cfg.dataset_dir) / "dataset.zarr"
+    print(f"store: {store} {'present' if store.exists() else 'absent'}")
+    return 0
+
+
+def cmd_cache_gc(args: argparse.Namespace) -> int:
+    from .cache import CacheStore
+    from .runner import manifests
+
+    layout = Layout.from_env(args.root)
+    keep: set[tuple[str, str]] = set()
+    for d in sorted((layout.root / "datasets").glob("*/runs")):
+        for p in manifests(d.parent)[-args.keep_runs:]:
+            m = json.loads(p.read_text())
+            for n, s in m["stages"].items():
+                keep.update((n, k) for k in s["keys"].values())
+    res = CacheStore(layout.cache).gc(keep, dry_run=args.dry_run)
+    print(f"{'would remove' if args.dry_run else 'removed'} {res['removed']} entries "
+          f"({res['bytes_freed'] / 1e6:.1f} MB), kept {res['kept']}, temporary folders removed {res['tmp_removed']}")
+    return 0
+
+
+def not_yet(what: str, issue: str):
+    def run(args: argparse.Namespace) -> int:
+        print(f"egozero {what}: not implemented yet (tracked in {issue})", file=sys.stderr)
+        return 2
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="egozero", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("dataset", help="build datasets/<task>/dataset.zarr through the cached DAG")
+    _common(p)
+    p.add_argument("--force", action="append", default=[], metavar="STAGE", help="recompute STAGE even if cached")
+    p.add_argument("--only", default=None, metavar="STAGE", help="run STAGE and what it needs, nothing downstream")
+    p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    p.add_argument("--dry-run", action="store_true", help="say what would be computed and why")
+    p.add_argument("--no-record", dest="record", action="store_false", help="never record simulated demos on demand")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("status", help="per stage: cached, stale, failed episodes")
+    _common(p)
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("cache", help="run-cache maintenance")
+    csub = p.add_subparsers(dest="cache_cmd", required=True)
+    g = csub.add_parser("gc", help="delete entries no recent manifest references")
+    g.add_argument("--root", default=None)
+    g.add_argument("--keep-runs", type=int, default=1, help="keep what the last N manifests of each task reference")
+    g.add_argument("--dry-run", action="store_true")
+    g.set_defaults(func=cmd_cache_gc)
+
+    try:
+        from sim_eval.record import add_parser as add_record
+    except ImportError:
+        add_record = None
+    if add_record is not None:
+        add_record(sub)
+    else:
+        sub.add_parser("record", help="record simulated demonstrations").set_defaults(func=not_yet("record", "issue 3"))
+    sub.add_parser("train", help="train the point policy").set_defaults(func=not_yet("train", "issue 5"))
+    sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        print(f"egozero: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

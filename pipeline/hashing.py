@@ -1,0 +1,134 @@
+"""Canonical hashing: parameters, code fingerprints, array digests.
+
+Keys never depend on absolute paths, dict order, time, process or machine: every
+ingredient is reduced to canonical JSON (sorted keys, no whitespace, floats by
+``repr``) or to the bytes of project source files read with normalised line endings.
+"""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import hashlib
+import importlib.util
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Engine modules: changing them never invalidates a stage's cached outputs.
+ENGINE_MODULES = frozenset(
+    f"pipeline.{m}"
+    for m in ("hashing", "stage", "cache", "store", "sources", "executors", "runner", "tasks", "cli")
+) | {"pipeline"}
+# Top-level packages whose modules are followed when fingerprinting a stage.
+PROJECT_PACKAGES = frozenset({"pipeline", "stages", "sim_eval", "policies"})
+
+
+def _canon(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _canon(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): _canon(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_canon(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        if math.isnan(f) or math.isinf(f):
+            return {"__float__": repr(f)}
+        return f
+    if isinstance(obj, np.ndarray):
+        return {"__array__": array_digest(obj)}
+    if isinstance(obj, Path):
+        raise TypeError(f"paths must not enter a cache key (got {obj}); hash the file content instead")
+    if obj is None or isinstance(obj, (bool, int, str)):
+        return obj
+    raise TypeError(f"cannot canonicalise {type(obj).__name__} for hashing: {obj!r}")
+
+
+def canonical_json(obj: Any) -> str:
+    """Canonical JSON text of ``obj`` (dataclasses become dicts, keys sorted)."""
+    return json.dumps(_canon(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def hash_parts(*parts: Any) -> str:
+    """sha256 of the canonical JSON of ``parts`` (a list)."""
+    return sha256_text(canonical_json(list(parts)))
+
+
+def array_digest(a: np.ndarray) -> str:
+    """Digest of an array's dtype, shape and C-order bytes."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}|{a.shape}|".encode())
+    h.update(memoryview(a).cast("B") if a.size else b"")
+    return h.hexdigest()
+
+
+def _read_source(path: Path) -> str:
+    return path.read_text(encoding="utf-8").replace("\r\n", "\n")
+
+
+def _module_file(name: str) -> Path | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or spec.origin in (None, "built-in", "frozen") or not spec.origin.endswith(".py"):
+        return None
+    return Path(spec.origin)
+
+
+def _imports_of(module: str, path: Path, followed: frozenset[str]) -> list[str]:
+    """Project modules imported by ``module`` (absolute and relative imports)."""
+    tree = ast.parse(_read_source(path), filename=str(path))
+    is_pkg = path.name == "__init__.py"
+    package = module if is_pkg else module.rpartition(".")[0]
+    out: list[str] = []
+    for node in ast.walk(tree):
+        names: list[str] = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+                root = ".".join(base + ([node.module] if node.module else []))
+            else:
+                root = node.module or ""
+            names = [root] + [f"{root}.{a.name}" for a in node.names]
+        for n in names:
+            if n.split(".")[0] in followed and _module_file(n) is not None:
+                out.append(n)
+    return out
+
+
+def code_fingerprint(module: str) -> str:
+    """Fingerprint of a stage's code.
+
+    Covers the source text of the stage's module and, transitively, of every project
+    module it imports (packages in ``PROJECT_PACKAGES`` plus the stage's own top-level
+    package), except the engine modules. Not covered: third-party libraries and their
+    versions, Python itself. Module names, not file paths, enter the hash.
+    """
+    followed = PROJECT_PACKAGES | {module.split(".")[0]}
+    seen: dict[str, str] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen or name in ENGINE_MODULES:
+            continue
+        path = _module_file(name)
+        if path is None:
+            raise ImportError(f"cannot locate the source of module {name!r} for fingerprinting")
+        src = _read_source(path)
+        seen[name] = hashlib.sha256(src.encode()).hexdigest()
+        todo.extend(_imports_of(name, path, followed))
+    return hash_parts(sorted(seen.items()))

@@ -1,0 +1,476 @@
+"""Plan and run a DAG over a task's episodes.
+
+Planning computes every key up front from code fingerprints, canonical parameters,
+upstream keys and raw-recording digests, so a rerun with nothing changed touches no
+data and starts no cluster. Per-episode stages are submitted as one task per
+(stage, episode) whose upstream futures are its arguments: episodes flow through the
+DAG independently, with a barrier only at fan-in stages (whose key is computed from the
+episodes that actually reached them).
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import time
+import traceback
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from .cache import CacheStore, CorruptEntry
+from .executors import LazyExecutor
+from .hashing import canonical_json, hash_parts
+from .sources import DigestMemo, discover_folders
+from .stage import TASK_LEVEL, Dag, EpisodeSource, Inputs, Output, Stage, make_params
+
+
+def load_dag(ref: str) -> Dag:
+    """``module:attr`` where attr is a ``Dag`` or a function returning one."""
+    mod, _, attr = ref.partition(":")
+    obj = getattr(importlib.import_module(mod), attr or "build")
+    dag = obj() if callable(obj) and not isinstance(obj, Dag) else obj
+    if not isinstance(dag, Dag):
+        raise TypeError(f"{ref} is not a Dag")
+    return dag
+
+
+@dataclass
+class RunConfig:
+    task: str
+    dag_ref: str
+    recordings: str
+    cache_root: str
+    dataset_dir: str  # datasets/<task>: holds dataset.zarr and runs/
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    force: tuple[str, ...] = ()
+    only: str | None = None
+    episodes: int | None = None
+    scheduler: str = "local"
+    workers: int | None = None
+    dry_run: bool = False
+    progress: bool = True
+
+
+@dataclass
+class StageInfo:
+    stage: Stage
+    params: Any
+    fingerprint: str
+
+    @property
+    def params_canon(self) -> dict[str, Any]:
+        return json.loads(canonical_json(self.params))
+
+
+def episode_key(info: StageInfo, upstream_keys: dict[str, str], source: EpisodeSource | None) -> str:
+    src = None if source is None else {"digest": source.digest, "segment": source.segment}
+    return hash_parts("stage", info.stage.name, info.fingerprint, info.params, sorted(upstream_keys.items()), src)
+
+
+def fan_in_key(info: StageInfo, live: dict[str, dict[str, str]]) -> str:
+    return hash_parts("fan_in", info.stage.name, info.fingerprint, info.params,
+                      sorted((e, sorted(k.items())) for e, k in live.items()))
+
+
+def fan_in_episode_key(fkey: str, eid: str) -> str:
+    return hash_parts("fan_in_episode", fkey, eid)
+
+
+# ---------------------------------------------------------------- worker tasks
+_DAGS: dict[str, Dag] = {}
+
+
+def _dag(ref: str) -> Dag:
+    if ref not in _DAGS:
+        _DAGS[ref] = load_dag(ref)
+    return _DAGS[ref]
+
+
+def _check_output(out: Any, where: str) -> Output:
+    if not isinstance(out, Output):
+        raise TypeError(f"{where} returned {type(out).__name__}, expected pipeline.stage.Output")
+    return out
+
+
+def _failed_deps(deps: tuple[dict[str, Any], ...]) -> str | None:
+    for d in deps:
+        if d["status"] in ("failed", "skipped", "corrupt"):
+            return f"upstream {d['stage']} {d['status']}"
+        if d.get("drop"):
+            return f"dropped at {d['stage']}: {d['drop']}"
+    return None
+
+
+def run_episode_task(cache_root: str, dag_ref: str, stage_name: str, eid: str, key: str, params: Any,
+                     upstream: dict[str, str], source: EpisodeSource | None, force: bool,
+                     *deps: dict[str, Any]) -> dict[str, Any]:
+    """Compute one (stage, episode) unless cached. Never raises for a stage's own error."""
+    res = {"stage": stage_name, "episode": eid, "key": key, "drop": None, "seconds": 0.0}
+    why = _failed_deps(deps)
+    if why:
+        return {**res, "status": "skipped", "why": why}
+    store = CacheStore(cache_root)
+    if not force:
+        commit = store._read_commit(stage_name, key)
+        if commit is not None:
+            return {**res, "status": "cached", "drop": commit.get("drop")}
+    t0 = time.perf_counter()
+    current = None
+    try:
+        st = _dag(dag_ref)[stage_name]
+        entries = {}
+        for u, k in upstream.items():
+            current = (u, k)
+            entries[u] = store.open(u, k)
+        current = None
+        out = _check_output(st.fn(Inputs(eid, entries, source), params), f"stage {stage_name!r}")
+        store.write(stage_name, key, out, {"episode": eid}, overwrite=force)
+    except CorruptEntry as e:
+        bad = next(((u, k) for u, k in upstream.items() if store.path(u, k) == e.path), current)
+        if bad is not None:
+            store.delete(*bad)
+        return {**res, "status": "corrupt", "entry": list(bad) if bad else None, "error": str(e)}
+    except Exception as e:  # noqa: BLE001 - recorded per episode; the batch goes on
+        return {**res, "status": "failed", "error": f"{type(e).__name__}: {e}",
+                "traceback": traceback.format_exc(limit=8), "seconds": time.perf_counter() - t0}
+    return {**res, "status": "computed", "drop": out.drop, "seconds": time.perf_counter() - t0}
+
+
+def run_fan_in_task(cache_root: str, dag_ref: str, stage_name: str, fkey: str, params: Any,
+                    live: dict[str, dict[str, str]], force: bool) -> list[dict[str, Any]]:
+    store = CacheStore(cache_root)
+    eids = sorted(live) + [TASK_LEVEL]
+    keys = {e: fan_in_episode_key(fkey, e) for e in eids}
+    base = {"stage": stage_name, "seconds": 0.0}
+    if not force and all(store.has(stage_name, keys[e]) for e in eids):
+        return [{**base, "episode": e, "key": keys[e], "status": "cached",
+                 "drop": store.open(stage_name, keys[e]).drop} for e in eids]
+    t0 = time.perf_counter()
+    try:
+        st = _dag(dag_ref)[stage_name]
+        inputs = {e: Inputs(e, {u: store.open(u, k) for u, k in ups.items()}, None) for e, ups in live.items()}
+        outs = st.fn(inputs, params)
+        if not isinstance(outs, dict) or set(outs) - set(eids):
+            raise TypeError(f"fan-in stage {stage_name!r} must return a dict episode -> Output over its inputs")
+        outs.setdefault(TASK_LEVEL, Output())
+        missing = set(live) - set(outs)
+        if missing:
+            raise ValueError(f"fan-in stage {stage_name!r} returned no output for episodes {sorted(missing)}")
+        results = []
+        for e in eids:
+            out = _check_output(outs[e], f"fan-in stage {stage_name!r}[{e}]")
+            store.write(stage_name, keys[e], out, {"episode": e, "fan_in_key": fkey}, overwrite=force)
+            results.append({**base, "episode": e, "key": keys[e], "status": "computed", "drop": out.drop})
+    except CorruptEntry as e:
+        for ups in live.values():
+            for u, k in ups.items():
+                if store.path(u, k) == e.path:
+                    store.delete(u, k)
+        return [{**base, "episode": TASK_LEVEL, "key": fkey, "status": "corrupt", "error": str(e)}]
+    except Exception as e:  # noqa: BLE001
+        err = f"{type(e).__name__}: {e}"
+        return [{**base, "episode": TASK_LEVEL, "key": fkey, "status": "failed", "error": err,
+                 "traceback": traceback.format_exc(limit=8)}]
+    dt = time.perf_counter() - t0
+    results[-1]["seconds"] = dt
+    return results
+
+
+# ---------------------------------------------------------------- the runner
+class Runner:
+    def __init__(self, cfg: RunConfig):
+        self.cfg = cfg
+        self.dag = load_dag(cfg.dag_ref)
+        for name in cfg.force:
+            self.dag[name]  # noqa: B018 - validates the name
+        if cfg.only:
+            self.dag[cfg.only]  # noqa: B018
+        self.store = CacheStore(cfg.cache_root)
+        self.info = {s.name: StageInfo(s, make_params(s, cfg.overrides.get(s.name, {})), s.fingerprint())
+                     for s in self.dag.stages}
+        self.selected = self.dag.upstream_closure(cfg.only) if cfg.only else set(self.dag.names)
+        self.dataset_dir = Path(cfg.dataset_dir)
+        self.previous = latest_manifest(self.dataset_dir)
+
+    # -- sources
+    def sources(self) -> list[EpisodeSource]:
+        memo = DigestMemo(Path(self.cfg.cache_root) / "digests.json")
+        disc = self.dag.discover or discover_folders
+        srcs = disc(self.cfg.recordings, memo)
+        memo.save()
+        if self.cfg.episodes is not None:
+            srcs = srcs[: self.cfg.episodes]
+        if not srcs:
+            raise FileNotFoundError(f"no recordings found in {self.cfg.recordings}")
+        return srcs
+
+    # -- why a (stage, episode) is to be computed, against the previous manifest
+    def reason(self, name: str, eid: str, upstream: dict[str, str], source: EpisodeSource | None) -> str:
+        prev = (self.previous or {}).get("stages", {}).get(name)
+        if name in self.cfg.force:
+            return "forced"
+        if prev is None:
+            return "stage never run"
+        if eid not in prev.get("keys", {}):
+            return "new episode"
+        if eid in {f["episode"] for f in prev.get("failed", [])}:
+            return "failed last run"
+        info = self.info[name]
+        if prev.get("fingerprint") != info.fingerprint:
+            return "code changed"
+        if prev.get("params") != info.params_canon:
+            diff = [f"{k}: {prev['params'].get(k)!r} -> {v!r}" for k, v in info.params_canon.items()
+                    if prev["params"].get(k) != v]
+            return "params changed (" + ", ".join(diff) + ")"
+        pu = prev.get("upstream", {}).get(eid, {})
+        changed = [u for u, k in upstream.items() if pu.get(u) != k]
+        if changed:
+            return "upstream changed: " + ", ".join(changed)
+        if source is not None and prev.get("digests", {}).get(eid) != source.digest:
+            return "raw recording changed"
+        if prev["keys"][eid] == self.key_cache.get((name, eid)):
+            return "entry missing from cache"
+        return "inputs changed"
+
+    def fan_in_reason(self, name: str) -> str:
+        prev = (self.previous or {}).get("stages", {}).get(name)
+        info = self.info[name]
+        if name in self.cfg.force:
+            return "forced"
+        if prev is None:
+            return "stage never run"
+        if prev.get("fingerprint") != info.fingerprint:
+            return "code changed"
+        if prev.get("params") != info.params_canon:
+            return "params changed"
+        return "upstream changed (episodes or their keys)"
+
+    def run(self) -> dict[str, Any]:
+        t_start = time.perf_counter()
+        started = datetime.now(timezone.utc)
+        srcs = self.sources()
+        by_id = {s.episode_id: s for s in srcs}
+        eids = [s.episode_id for s in srcs]
+        self.key_cache: dict[tuple[str, str], str] = {}
+        self._computed: set[tuple[str, str]] = set()
+        results: dict[str, dict[str, dict[str, Any]]] = {n: {} for n in self.dag.names}
+        upstream_keys: dict[str, dict[str, dict[str, str]]] = {n: {} for n in self.dag.names}
+        plan: dict[str, list[dict[str, Any]]] = {n: [] for n in self.dag.names}
+        ex = LazyExecutor(self.cfg.scheduler, self.cfg.workers)
+        pending: list[str] = []  # per-episode stages waiting to be submitted (between fan-ins)
+        bar = tqdm(total=0, desc=f"{self.cfg.task}", unit="task", disable=not self.cfg.progress or self.cfg.dry_run,
+                   dynamic_ncols=True)
+        try:
+            for st in self.dag.stages:
+                if st.name not in self.selected:
+                    continue
+                if st.fan_in:
+                    self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+                    pending = []
+                    self._fan_in(st, eids, results, upstream_keys, plan, ex, bar)
+                else:
+                    pending.append(st.name)
+            self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+        finally:
+            bar.close()
+            executor_name = ex.name
+            ex.close()
+        published = None
+        failed = [r for n in self.dag.names for r in results[n].values() if r["status"] == "failed"]
+        if not self.cfg.dry_run and not self.cfg.only and self.dag.publish is not None:
+            published = self._publish(eids, results)
+        manifest = {
+            "task": self.cfg.task,
+            "started_utc": started.isoformat(),
+            "wall_s": round(time.perf_counter() - t_start, 3),
+            "executor": executor_name,
+            "dry_run": self.cfg.dry_run,
+            "only": self.cfg.only,
+            "force": list(self.cfg.force),
+            "episodes": eids,
+            "published": published,
+            "stages": {},
+            "failed": [{k: r.get(k) for k in ("stage", "episode", "error")} for r in failed],
+        }
+        for n in self.dag.names:
+            if n not in self.selected:
+                continue
+            rs = results[n]
+            by = lambda s: sorted(e for e, r in rs.items() if r["status"] == s and e != TASK_LEVEL)  # noqa: E731
+            manifest["stages"][n] = {
+                "fingerprint": self.info[n].fingerprint,
+                "params": self.info[n].params_canon,
+                "fan_in": self.dag[n].fan_in,
+                "computed": by("computed"), "cached": by("cached"), "skipped": by("skipped"),
+                "failed": [{"episode": e, "error": r.get("error"), "traceback": r.get("traceback")}
+                           for e, r in sorted(rs.items()) if r["status"] == "failed"],
+                "dropped": [{"episode": e, "reason": r["drop"]} for e, r in sorted(rs.items()) if r.get("drop")],
+                "task_seconds": round(sum(r.get("seconds", 0.0) for r in rs.values()), 3),
+                "keys": {e: r["key"] for e, r in sorted(rs.items()) if r.get("key")},
+                "upstream": upstream_keys[n],
+                "plan": plan[n] if self.cfg.dry_run else [],
+            }
+            if not self.dag[n].upstream:
+                manifest["stages"][n]["digests"] = {e: by_id[e].digest for e in rs if e in by_id}
+        if not self.cfg.dry_run:
+            write_manifest(self.dataset_dir, manifest, started)
+        return manifest
+
+    # -- per-episode stages between two fan-ins
+    def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar) -> None:
+        for _round in range(3):
+            futures = []
+            handles: dict[tuple[str, str], Any] = {}
+            for name in names:
+                st, info = self.dag[name], self.info[name]
+                for eid in eids:
+                    prev = [results[u].get(eid) for u in st.upstream]
+                    if any(p is None for p in prev):
+                        continue  # that episode failed before a fan-in, or a fan-in left it out
+                    ups = {u: p["key"] for u, p in zip(st.upstream, prev)}
+                    src = by_id[eid] if not st.upstream else None
+                    key = episode_key(info, ups, src)
+                    self.key_cache[(name, eid)] = key
+                    upstream_keys[name][eid] = ups
+                    dep_handles = [handles.get((u, eid)) for u in st.upstream]
+                    dep_known = [p for p in prev]
+                    force = name in self.cfg.force
+                    commit = None if force else self.store._read_commit(name, key)
+                    known_bad = _failed_deps(tuple(p for p in dep_known if p.get("status") != "pending"))
+                    if known_bad:
+                        results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "skipped",
+                                              "why": known_bad, "drop": None}
+                        continue
+                    if commit is not None:
+                        status = "computed" if (name, eid) in self._computed else "cached"
+                        results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": status,
+                                              "drop": commit.get("drop")}
+                        continue
+                    results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "pending", "drop": None}
+                    plan[name].append({"episode": eid, "key": key, "reason": self.reason(name, eid, ups, src)})
+                    if self.cfg.dry_run:
+                        continue
+                    deps = [h for h in dep_handles if h is not None]
+                    fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
+                                    info.params, ups, src, force, *deps, key=f"{name}|{eid}|{key[:10]}|{_round}")
+                    handles[(name, eid)] = fut
+                    futures.append(fut)
+            if not futures:
+                return
+            bar.total += len(futures)
+            bar.refresh()
+            corrupt = False
+            for fut in ex.as_completed(futures):
+                r = fut.result()
+                results[r["stage"]][r["episode"]] = r
+                if r["status"] == "computed":
+                    self._computed.add((r["stage"], r["episode"]))
+                corrupt |= r["status"] == "corrupt"
+                bar.update(1)
+                bar.set_postfix_str(f"{r['stage']}:{r['episode']} {r['status']}", refresh=False)
+            if not corrupt:
+                return
+            for name in names:  # recompute what was corrupt and what depends on it
+                for eid in eids:
+                    if results[name].get(eid, {}).get("status") in ("corrupt", "skipped"):
+                        results[name].pop(eid, None)
+            self.cfg.force = tuple(f for f in self.cfg.force if f not in names)
+
+    def _fan_in(self, st: Stage, eids, results, upstream_keys, plan, ex, bar) -> None:
+        info = self.info[st.name]
+        live = {}
+        for eid in eids:
+            prev = [results[u].get(eid) for u in st.upstream]
+            if all(p is not None and p["status"] in ("computed", "cached", "pending") and not p.get("drop")
+                   for p in prev):
+                live[eid] = {u: p["key"] for u, p in zip(st.upstream, prev)}
+        upstream_keys[st.name] = live
+        if not live:
+            return
+        fkey = fan_in_key(info, live)
+        force = st.name in self.cfg.force
+        cached = not force and all(self.store.has(st.name, fan_in_episode_key(fkey, e)) for e in list(live) + [TASK_LEVEL])
+        if cached:
+            rs = [{"stage": st.name, "episode": e, "key": fan_in_episode_key(fkey, e), "status": "cached",
+                   "drop": self.store.open(st.name, fan_in_episode_key(fkey, e)).drop} for e in list(live) + [TASK_LEVEL]]
+        elif self.cfg.dry_run:
+            plan[st.name].append({"episode": "*", "key": fkey, "reason": self.fan_in_reason(st.name)})
+            rs = [{"stage": st.name, "episode": e, "key": fan_in_episode_key(fkey, e), "status": "pending",
+                   "drop": None} for e in live]
+        else:
+            bar.total += 1
+            rs = ex.submit(run_fan_in_task, self.cfg.cache_root, self.cfg.dag_ref, st.name, fkey, info.params,
+                           live, force, key=f"{st.name}|fan_in|{fkey[:10]}").result()
+            bar.update(1)
+        for r in rs:
+            if r["episode"] == TASK_LEVEL and r["status"] in ("failed", "corrupt"):
+                for e in live:  # a fan-in failure fails every episode at it
+                    results[st.name][e] = {**r, "episode": e}
+            results[st.name][r["episode"]] = r
+
+    def _publish(self, eids, results) -> dict[str, Any] | None:
+        last = self.dag.stages[-1].name
+        finals = {e: results[last][e] for e in eids
+                  if e in results[last] and results[last][e]["status"] in ("computed", "cached")
+                  and not results[last][e].get("drop")}
+        provenance = {n: {"fingerprint": self.info[n].fingerprint, "params": self.info[n].params_canon}
+                      for n in self.dag.names}
+        content_key = hash_parts("publish", provenance, sorted((e, r["key"]) for e, r in finals.items()))
+        store_path = self.dataset_dir / "dataset.zarr"
+        if _store_key(store_path) == content_key:
+            return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": False}
+        entries = {e: {n: self.store.open(n, results[n][e]["key"]) for n in self.dag.names
+                       if e in results[n] and results[n][e].get("key")} for e in finals}
+        task_level = {n: self.store.open(n, results[n][TASK_LEVEL]["key"]) for n in self.dag.names
+                      if TASK_LEVEL in results[n] and results[n][TASK_LEVEL]["status"] in ("computed", "cached")}
+        dropped = {e: {"stage": n, "reason": results[n][e]["drop"]} for n in self.dag.names
+                   for e in eids if results[n].get(e, {}).get("drop")}
+        attrs = {"task": self.cfg.task, "content_key": content_key, "provenance": provenance,
+                 "episode_keys": {e: {n: ent.key for n, ent in es.items()} for e, es in entries.items()},
+                 "dropped": dropped}
+        self.dag.publish(store_path, entries, task_level, attrs)
+        return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": True}
+
+
+def _store_key(path: Path) -> str | None:
+    import zarr
+
+    try:
+        return zarr.open_group(str(path), mode="r").attrs.get("content_key")
+    except Exception:  # noqa: BLE001 - no store yet, or an unreadable one: rewrite it
+        return None
+
+
+def write_manifest(dataset_dir: Path, manifest: dict[str, Any], started: datetime) -> Path:
+    runs = dataset_dir / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    stamp = started.strftime("%Y%m%dT%H%M%S.%fZ")
+    path = runs / f"{stamp}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+    tmp.replace(path)
+    return path
+
+
+def manifests(dataset_dir: Path) -> list[Path]:
+    return sorted((dataset_dir / "runs").glob("*.json"))
+
+
+def latest_manifest(dataset_dir: Path) -> dict[str, Any] | None:
+    """The newest manifest of a full (not --only) run; else the newest of any."""
+    paths = manifests(dataset_dir)
+    docs = []
+    for p in reversed(paths):
+        try:
+            docs.append(json.loads(p.read_text()))
+        except (json.JSONDecodeError, OSError):
+            continue
+    return next((d for d in docs if not d.get("only")), docs[0] if docs else None)
+
+
+def replace_params(params: Any, **kw: Any) -> Any:
+    return dataclasses.replace(params, **kw)

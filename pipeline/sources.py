@@ -1,0 +1,75 @@
+"""Raw recordings: discovery and content digests.
+
+A recording's digest is the sha256 over its files' relative paths and contents
+(sorted), so it does not depend on where the folder lies. Digests are memoised by
+(absolute path, size, mtime) in ``<cache>/digests.json``: a memo, never a key.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from .stage import EpisodeSource
+
+
+class DigestMemo:
+    def __init__(self, path: Path | None):
+        self.path = path
+        self.data: dict[str, list] = {}
+        self.dirty = False
+        if path is not None and path.exists():
+            try:
+                self.data = json.loads(path.read_text())
+            except (json.JSONDecodeError, OSError):
+                self.data = {}
+
+    def file_digest(self, p: Path) -> str:
+        st = p.stat()
+        k = str(p.resolve())
+        hit = self.data.get(k)
+        if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+            return hit[2]
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        d = h.hexdigest()
+        self.data[k] = [st.st_size, st.st_mtime_ns, d]
+        self.dirty = True
+        return d
+
+    def save(self) -> None:
+        if self.path is None or not self.dirty:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(self.data))
+        os.replace(tmp, self.path)
+        self.dirty = False
+
+
+def folder_digest(folder: Path, memo: DigestMemo) -> str:
+    """Content digest of every file under ``folder`` (hidden files excluded)."""
+    files = sorted(
+        p for p in folder.rglob("*") if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)
+    )
+    if not files:
+        raise FileNotFoundError(f"recording {folder} holds no files")
+    h = hashlib.sha256()
+    for p in files:
+        h.update(p.relative_to(folder).as_posix().encode() + b"\0" + memo.file_digest(p).encode() + b"\n")
+    return h.hexdigest()
+
+
+def discover_folders(recordings: str, memo: DigestMemo | None = None) -> list[EpisodeSource]:
+    """Default discovery: each sub-folder of ``recordings`` is one episode, id = folder name."""
+    root = Path(recordings)
+    if not root.is_dir():
+        raise FileNotFoundError(f"recordings folder {root} does not exist")
+    memo = memo or DigestMemo(None)
+    out = []
+    for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
+        out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo)))
+    return out

@@ -1,0 +1,52 @@
+"""The final store ``datasets/<task>/dataset.zarr``, written atomically (temporary folder, then rename).
+
+Layout: ``episodes/<id>/<array>`` with per-episode attributes; root attributes hold
+the task, the provenance (every stage's fingerprint and parameters, each episode's
+keys) and anything the DAG's publish step adds.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .cache import write_group
+import zarr
+
+
+def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],
+                root_attrs: dict[str, Any]) -> None:
+    """Write ``episodes`` (id -> (arrays, attrs)) and ``root_attrs`` to ``path``, replacing it atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex}"
+    try:
+        root = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+        root.create_group("episodes")
+        for eid, (arrays, attrs) in sorted(episodes.items()):
+            write_group(tmp / "episodes" / eid, arrays, attrs)
+        root.attrs.update(root_attrs)
+        old = path.parent / f".{path.name}.old-{uuid.uuid4().hex}"
+        if path.exists():
+            os.rename(path, old)
+        os.rename(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def read_store(path: Path) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+    """(root attrs, episode id -> arrays, episode id -> attrs)."""
+    root = zarr.open_group(str(path), mode="r")
+    eps = root["episodes"]
+    arrays, attrs = {}, {}
+    for eid in sorted(eps.group_keys()):
+        g = eps[eid]
+        arrays[eid] = {n: g[n][...] for n in sorted(g.array_keys())}
+        attrs[eid] = dict(g.attrs)
+    return dict(root.attrs), arrays, attrs

@@ -1,0 +1,18 @@
+from pipeline.stage import Dag
+from pipeline.store import write_store
+
+from .finish import finish
+from .load import load
+from .scale import scale
+from .smooth import smooth
+from .stats import stats
+
+
+def publish(path, entries, task_level, attrs):
+    eps = {e: ({"z": es["finish"]["z_centred"]}, {"keys": {n: ent.key for n, ent in es.items()}})
+           for e, es in entries.items()}
+    write_store(path, eps, {**attrs, "mean": float(task_level["stats"]["mean"][0])})
+
+
+def build() -> Dag:
+    return Dag(stages=[load, scale, smooth, stats, finish], publish=publish)

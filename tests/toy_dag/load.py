@@ -1,0 +1,20 @@
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.stage import Output, stage
+
+
+@dataclass(frozen=True)
+class LoadParams:
+    dtype: str = "float64"
+
+
+@stage("load", params=LoadParams)
+def load(inputs, params: LoadParams) -> Output:
+    path = Path(inputs.source.path) / "signal.npy"
+    if (Path(inputs.source.path) / "BROKEN").exists():
+        raise ValueError(f"{path}: recording {inputs.episode_id} is marked broken")
+    x = np.load(path).astype(params.dtype)
+    return Output(arrays={"x": x}, attrs={"n": int(x.shape[0])})

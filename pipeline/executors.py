@@ -75,16 +75,21 @@ class LazyExecutor:
         self.scheduler = scheduler
         self.workers = workers
         self._ex: SyncExecutor | DaskExecutor | None = None
+        self.start_s = 0.0  # wall seconds spent starting the executor (cluster start-up)
 
     @property
     def ex(self):
         if self._ex is None:
+            import time
+
+            t0 = time.perf_counter()
             if self.scheduler == "sync":
                 self._ex = SyncExecutor()
             elif self.scheduler in ("local", "", None):
                 self._ex = DaskExecutor(None, self.workers)
             else:
                 self._ex = DaskExecutor(self.scheduler, self.workers)
+            self.start_s = time.perf_counter() - t0
         return self._ex
 
     @property

@@ -14,6 +14,7 @@ import importlib
 import json
 import time
 import traceback
+import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -257,27 +258,33 @@ class Runner:
         eids = [s.episode_id for s in srcs]
         self.key_cache: dict[tuple[str, str], str] = {}
         self._computed: set[tuple[str, str]] = set()
-        results: dict[str, dict[str, dict[str, Any]]] = {n: {} for n in self.dag.names}
-        upstream_keys: dict[str, dict[str, dict[str, str]]] = {n: {} for n in self.dag.names}
-        plan: dict[str, list[dict[str, Any]]] = {n: [] for n in self.dag.names}
         ex = LazyExecutor(self.cfg.scheduler, self.cfg.workers)
-        pending: list[str] = []  # per-episode stages waiting to be submitted (between fan-ins)
         bar = tqdm(total=0, desc=f"{self.cfg.task}", unit="task", disable=not self.cfg.progress or self.cfg.dry_run,
                    dynamic_ncols=True)
         try:
-            for st in self.dag.stages:
-                if st.name not in self.selected:
-                    continue
-                if st.fan_in:
-                    self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
-                    pending = []
-                    self._fan_in(st, eids, results, upstream_keys, plan, ex, bar)
-                else:
-                    pending.append(st.name)
-            self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+            # A corrupt entry found on read is deleted by the task that found it; the pass is then
+            # repeated: it recomputes what is missing and reuses everything committed meanwhile.
+            for _attempt in range(3):
+                self._corrupt = False
+                results: dict[str, dict[str, dict[str, Any]]] = {n: {} for n in self.dag.names}
+                upstream_keys: dict[str, dict[str, dict[str, str]]] = {n: {} for n in self.dag.names}
+                plan: dict[str, list[dict[str, Any]]] = {n: [] for n in self.dag.names}
+                pending: list[str] = []  # per-episode stages waiting to be submitted (between fan-ins)
+                for st in self.dag.stages:
+                    if st.name not in self.selected:
+                        continue
+                    if st.fan_in:
+                        self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+                        pending = []
+                        self._fan_in(st, eids, results, upstream_keys, plan, ex, bar)
+                    else:
+                        pending.append(st.name)
+                self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+                if not self._corrupt:
+                    break
         finally:
             bar.close()
-            executor_name = ex.name
+            executor_name, executor_start_s = ex.name, ex.start_s
             ex.close()
         published = None
         failed = [r for n in self.dag.names for r in results[n].values() if r["status"] == "failed"]
@@ -288,6 +295,7 @@ class Runner:
             "started_utc": started.isoformat(),
             "wall_s": round(time.perf_counter() - t_start, 3),
             "executor": executor_name,
+            "executor_start_s": round(executor_start_s, 3),
             "dry_run": self.cfg.dry_run,
             "only": self.cfg.only,
             "force": list(self.cfg.force),
@@ -322,63 +330,55 @@ class Runner:
 
     # -- per-episode stages between two fan-ins
     def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar) -> None:
-        for _round in range(3):
-            futures = []
-            handles: dict[tuple[str, str], Any] = {}
-            for name in names:
-                st, info = self.dag[name], self.info[name]
-                for eid in eids:
-                    prev = [results[u].get(eid) for u in st.upstream]
-                    if any(p is None for p in prev):
-                        continue  # that episode failed before a fan-in, or a fan-in left it out
-                    ups = {u: p["key"] for u, p in zip(st.upstream, prev)}
-                    src = by_id[eid] if not st.upstream else None
-                    key = episode_key(info, ups, src)
-                    self.key_cache[(name, eid)] = key
-                    upstream_keys[name][eid] = ups
-                    dep_handles = [handles.get((u, eid)) for u in st.upstream]
-                    dep_known = [p for p in prev]
-                    force = name in self.cfg.force
-                    commit = None if force else self.store._read_commit(name, key)
-                    known_bad = _failed_deps(tuple(p for p in dep_known if p.get("status") != "pending"))
-                    if known_bad:
-                        results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "skipped",
-                                              "why": known_bad, "drop": None}
-                        continue
-                    if commit is not None:
-                        status = "computed" if (name, eid) in self._computed else "cached"
-                        results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": status,
-                                              "drop": commit.get("drop")}
-                        continue
-                    results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "pending", "drop": None}
-                    plan[name].append({"episode": eid, "key": key, "reason": self.reason(name, eid, ups, src)})
-                    if self.cfg.dry_run:
-                        continue
-                    deps = [h for h in dep_handles if h is not None]
-                    fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
-                                    info.params, ups, src, force, *deps, key=f"{name}|{eid}|{key[:10]}|{_round}")
-                    handles[(name, eid)] = fut
-                    futures.append(fut)
-            if not futures:
-                return
-            bar.total += len(futures)
-            bar.refresh()
-            corrupt = False
-            for fut in ex.as_completed(futures):
-                r = fut.result()
-                results[r["stage"]][r["episode"]] = r
-                if r["status"] == "computed":
-                    self._computed.add((r["stage"], r["episode"]))
-                corrupt |= r["status"] == "corrupt"
-                bar.update(1)
-                bar.set_postfix_str(f"{r['stage']}:{r['episode']} {r['status']}", refresh=False)
-            if not corrupt:
-                return
-            for name in names:  # recompute what was corrupt and what depends on it
-                for eid in eids:
-                    if results[name].get(eid, {}).get("status") in ("corrupt", "skipped"):
-                        results[name].pop(eid, None)
-            self.cfg.force = tuple(f for f in self.cfg.force if f not in names)
+        futures = []
+        handles: dict[tuple[str, str], Any] = {}
+        for name in names:
+            st, info = self.dag[name], self.info[name]
+            for eid in eids:
+                prev = [results[u].get(eid) for u in st.upstream]
+                if any(p is None for p in prev):
+                    continue  # that episode failed before a fan-in, or a fan-in left it out
+                ups = {u: p["key"] for u, p in zip(st.upstream, prev)}
+                src = by_id[eid] if not st.upstream else None
+                key = episode_key(info, ups, src)
+                self.key_cache[(name, eid)] = key
+                upstream_keys[name][eid] = ups
+                dep_handles = [handles.get((u, eid)) for u in st.upstream]
+                force = name in self.cfg.force and (name, eid) not in self._computed
+                commit = None if force else self.store._read_commit(name, key)
+                known_bad = _failed_deps(tuple(p for p in prev if p.get("status") != "pending"))
+                if known_bad:
+                    results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "skipped",
+                                          "why": known_bad, "drop": None}
+                    continue
+                if commit is not None:
+                    status = "computed" if (name, eid) in self._computed else "cached"
+                    results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": status,
+                                          "drop": commit.get("drop")}
+                    continue
+                results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "pending", "drop": None}
+                plan[name].append({"episode": eid, "key": key, "reason": self.reason(name, eid, ups, src)})
+                if self.cfg.dry_run:
+                    continue
+                deps = [h for h in dep_handles if h is not None]
+                fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
+                                info.params, ups, src, force, *deps, key=f"{name}|{eid}|{key[:10]}|{uuid.uuid4().hex[:8]}")
+                handles[(name, eid)] = fut
+                futures.append(fut)
+        if not futures:
+            return
+        bar.total += len(futures)
+        bar.refresh()
+        corrupt = False
+        for fut in ex.as_completed(futures):
+            r = fut.result()
+            results[r["stage"]][r["episode"]] = r
+            if r["status"] == "computed":
+                self._computed.add((r["stage"], r["episode"]))
+            corrupt |= r["status"] == "corrupt"
+            bar.update(1)
+            bar.set_postfix_str(f"{r['stage']}:{r['episode']} {r['status']}", refresh=False)
+        self._corrupt |= corrupt
 
     def _fan_in(self, st: Stage, eids, results, upstream_keys, plan, ex, bar) -> None:
         info = self.info[st.name]
@@ -392,7 +392,7 @@ class Runner:
         if not live:
             return
         fkey = fan_in_key(info, live)
-        force = st.name in self.cfg.force
+        force = st.name in self.cfg.force and (st.name, TASK_LEVEL) not in self._computed
         cached = not force and all(self.store.has(st.name, fan_in_episode_key(fkey, e)) for e in list(live) + [TASK_LEVEL])
         if cached:
             rs = [{"stage": st.name, "episode": e, "key": fan_in_episode_key(fkey, e), "status": "cached",
@@ -407,6 +407,9 @@ class Runner:
                            live, force, key=f"{st.name}|fan_in|{fkey[:10]}").result()
             bar.update(1)
         for r in rs:
+            if r["status"] == "computed":
+                self._computed.add((st.name, r["episode"]))
+            self._corrupt |= r["status"] == "corrupt"
             if r["episode"] == TASK_LEVEL and r["status"] in ("failed", "corrupt"):
                 for e in live:  # a fan-in failure fails every episode at it
                     results[st.name][e] = {**r, "episode": e}

@@ -1,3 +1,4 @@
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,5 +17,9 @@ def load(inputs, params: LoadParams) -> Output:
     path = Path(inputs.source.path) / "signal.npy"
     if (Path(inputs.source.path) / "BROKEN").exists():
         raise ValueError(f"{path}: recording {inputs.episode_id} is marked broken")
+    crash = Path(inputs.source.path) / "CRASH_ONCE"
+    if crash.exists():  # simulate a lost worker: the process dies mid-task, once
+        crash.unlink()
+        os._exit(1)
     x = np.load(path).astype(params.dtype)
     return Output(arrays={"x": x}, attrs={"n": int(x.shape[0])})

@@ -1,0 +1,53 @@
+"""Engine benchmarks: a no-op rerun of 100 episodes, and 2 local workers against ``--scheduler sync``."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tests"))
+
+from engine_helpers import env_with, make_project, newest  # noqa: E402
+
+
+def _cli(root: Path, *args: str) -> float:
+    cmd = [sys.executable, "-m", "pipeline.cli", "dataset", "--task", "toy", "--root", str(root), "--quiet", *args]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, env=env_with(REPO / "tests"), capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    if r.returncode:
+        raise RuntimeError(r.stderr)
+    return dt
+
+
+def run(out: Path) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    res = {}
+    # 1. no-op rerun of 100 episodes (whole CLI process: interpreter start, imports, planning)
+    root = make_project(out / "noop", 100)
+    first = _cli(root, "--scheduler", "sync")
+    reruns = [_cli(root) for _ in range(3)]
+    m = newest(root)
+    assert all(len(s["computed"]) == 0 for s in m["stages"].values())
+    res["noop_100_first_s"] = round(first, 2)
+    res["noop_100_rerun_s"] = round(min(reruns), 2)
+    print(f"first build of 100 toy episodes (sync): {first:.2f} s; no-op rerun: {min(reruns):.2f} s "
+          f"(best of 3, target < 3 s)")
+    # 2. CPU-bound stage, 20 episodes: 2 LocalCluster workers against sync (cluster start-up included)
+    work = ["--set", "scale.work=1000000"]
+    sync_root, local_root = make_project(out / "sync", 20), make_project(out / "local", 20)
+    t_sync = _cli(sync_root, "--scheduler", "sync", *work)
+    t_local = _cli(local_root, "--scheduler", "local", "--workers", "2", *work)
+    ms, ml = newest(sync_root), newest(local_root)
+    per_ep = ms["stages"]["scale"]["task_seconds"] / 20
+    warm = ms["wall_s"] / (ml["wall_s"] - ml["executor_start_s"])
+    res.update(sync_20_s=round(t_sync, 2), local2_20_s=round(t_local, 2), speedup=round(t_sync / t_local, 2),
+               scale_s_per_episode=round(per_ep, 3), cluster_start_s=ml["executor_start_s"],
+               speedup_excluding_startup=round(warm, 2))
+    print(f"20 episodes, CPU-bound stage {per_ep:.2f} s/episode: sync {t_sync:.2f} s, 2 local workers "
+          f"{t_local:.2f} s (start-up included): speed-up {t_sync / t_local:.2f}x (target >= 1.6x); cluster start-up "
+          f"{ml['executor_start_s']:.1f} s, speed-up of the run itself {warm:.2f}x")
+    return res

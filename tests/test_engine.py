@@ -1,0 +1,270 @@
+"""The engine on a small DAG of real numpy stages: caching, invalidation, atomicity, failures, Dask."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine_helpers import (copy_toy_package, counts, make_project, newest, run, run_subprocess, store_arrays,
+                            env_with)
+from pipeline.cache import CacheStore
+from pipeline.cli import main as cli_main
+from pipeline.hashing import canonical_json, code_fingerprint, hash_parts
+
+STAGES = ["load", "scale", "smooth", "stats", "finish"]
+
+
+def test_rerun_with_nothing_changed_computes_nothing(tmp_path):
+    make_project(tmp_path, 5)
+    rc, m1 = run(tmp_path)
+    assert rc == 0
+    assert counts(m1) == {n: (5, 0) for n in STAGES}
+    rc, m2 = run(tmp_path)
+    assert rc == 0
+    assert counts(m2) == {n: (0, 5) for n in STAGES}
+    assert m2["published"]["written"] is False
+    assert m2["executor"].endswith("(not started)")  # no cluster, no task for a no-op rerun
+
+
+def test_parameter_change_recomputes_exactly_the_stage_and_downstream_and_reverting_reuses(tmp_path):
+    make_project(tmp_path, 4)
+    run(tmp_path)
+    before = store_arrays(tmp_path)
+    rc, m = run(tmp_path, "--set", "smooth.window=5")
+    assert rc == 0
+    assert counts(m) == {"load": (0, 4), "scale": (0, 4), "smooth": (4, 0), "stats": (4, 0), "finish": (4, 0)}
+    changed = store_arrays(tmp_path)
+    assert not np.array_equal(changed["ep000"]["z"], before["ep000"]["z"])
+    rc, m = run(tmp_path)  # back to the default: every result is already in the cache
+    assert counts(m) == {n: (0, 4) for n in STAGES}
+    assert m["published"]["written"] is True  # the store holds the default-parameter data again
+    after = store_arrays(tmp_path)
+    for e in before:
+        np.testing.assert_array_equal(after[e]["z"], before[e]["z"])
+
+
+def test_dry_run_says_what_and_why_without_computing(tmp_path, capsys):
+    make_project(tmp_path, 3)
+    run(tmp_path)
+    n_manifests = len(list((tmp_path / "datasets/toy/runs").glob("*.json")))
+    rc = cli_main(["dataset", "--task", "toy", "--root", str(tmp_path), "--dry-run", "--set", "scale.factor=3"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "scale: 3 to compute" in out and "factor: 2.0 -> 3.0" in out
+    assert "smooth: 3 to compute" in out and "upstream changed: scale" in out
+    assert "load: 0 to compute, 3 cached" in out
+    assert len(list((tmp_path / "datasets/toy/runs").glob("*.json"))) == n_manifests  # nothing was run
+    assert counts(run(tmp_path)[1])["scale"] == (0, 3)  # the dry run computed nothing
+
+
+def test_editing_a_stage_recomputes_it_and_its_downstream(tmp_path):
+    pkg = copy_toy_package(tmp_path / "pkg")
+    root = make_project(tmp_path / "proj", 3)
+    assert run_subprocess(root, pkg).returncode == 0
+    smooth = pkg / "toy_dag" / "smooth.py"
+    smooth.write_text(smooth.read_text().replace("mode=\"same\")", "mode=\"same\") * 1.0"))
+    r = run_subprocess(root, pkg)
+    assert r.returncode == 0, r.stderr
+    assert counts(newest(root)) == {"load": (0, 3), "scale": (0, 3), "smooth": (3, 0), "stats": (3, 0),
+                                    "finish": (3, 0)}
+
+
+def test_fingerprint_follows_project_imports(tmp_path, monkeypatch):
+    pkg = tmp_path / "fp_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "helper.py").write_text("K = 1\n")
+    (pkg / "st.py").write_text("from .helper import K\nimport numpy\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    a = code_fingerprint("fp_pkg.st")
+    (pkg / "helper.py").write_text("K = 2\n")
+    b = code_fingerprint("fp_pkg.st")
+    assert a != b
+    (pkg / "helper.py").write_text("K = 1\n")
+    assert code_fingerprint("fp_pkg.st") == a
+
+
+def test_keys_do_not_depend_on_dict_order_or_location(tmp_path):
+    assert canonical_json({"b": 1, "a": [1.5, {"y": 2, "x": 3}]}) == canonical_json({"a": [1.5, {"x": 3, "y": 2}], "b": 1})
+    assert hash_parts({"a": 1, "b": 2}) == hash_parts({"b": 2, "a": 1})
+    with pytest.raises(TypeError, match="paths must not enter"):
+        canonical_json({"p": tmp_path})
+    # two projects in different folders with the same recordings produce the same keys
+    a, b = make_project(tmp_path / "a", 3), make_project(tmp_path / "b" / "deeper", 3)
+    ka = {n: s["keys"] for n, s in run(a)[1]["stages"].items()}
+    kb = {n: s["keys"] for n, s in run(b)[1]["stages"].items()}
+    assert ka == kb
+
+
+def test_failing_episode_is_recorded_and_the_others_finish_on_a_local_cluster(tmp_path, capsys):
+    make_project(tmp_path, 5)
+    (tmp_path / "recordings/toy/ep002/BROKEN").touch()
+    rc, m = run(tmp_path, "--workers", "2", scheduler="local")
+    assert rc == 1
+    assert m["executor"] == "local(2 workers)"
+    assert [(f["stage"], f["episode"]) for f in m["failed"]] == [("load", "ep002")]
+    assert "recording ep002 is marked broken" in m["failed"][0]["error"]
+    assert "signal.npy" in m["failed"][0]["error"]
+    assert m["stages"]["scale"]["skipped"] == ["ep002"]
+    assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep003", "ep004"]
+    assert "FAILED load / ep002" in capsys.readouterr().out
+    (tmp_path / "recordings/toy/ep002/BROKEN").unlink()  # fixed recording: only its work is done
+    rc, m = run(tmp_path)
+    assert rc == 0
+    assert m["stages"]["load"]["computed"] == ["ep002"] and m["stages"]["scale"]["computed"] == ["ep002"]
+    assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep002", "ep003", "ep004"]
+
+
+def test_a_lost_worker_is_retried(tmp_path):
+    make_project(tmp_path, 4)
+    (tmp_path / "recordings/toy/ep001/CRASH_ONCE").touch()
+    rc, m = run(tmp_path, "--workers", "2", scheduler="local")
+    assert rc == 0, m["failed"]
+    assert not (tmp_path / "recordings/toy/ep001/CRASH_ONCE").exists()  # the first attempt really died
+    assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep002", "ep003"]
+
+
+def test_fan_in_drop_excludes_episodes_from_downstream_and_store(tmp_path):
+    make_project(tmp_path, 5)  # episode i has mean ~ 2 * i after scaling
+    rc, m = run(tmp_path, "--set", "stats.max_mean=5")
+    assert rc == 0
+    dropped = {d["episode"] for d in m["stages"]["stats"]["dropped"]}
+    assert dropped == {"ep003", "ep004"}
+    assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep002"]
+    assert set(m["stages"]["finish"]["skipped"]) == dropped
+
+
+def _committed(root: Path, stage: str) -> set[str]:
+    store = CacheStore(root / "cache")
+    return {json.loads((p / "commit.json").read_text())["episode"] for s, k, p in store.entries() if s == stage
+            and (p / "commit.json").exists()}
+
+
+def test_sigkill_half_way_then_resume_recomputes_no_finished_work(tmp_path):
+    pkg = copy_toy_package(tmp_path / "pkg")
+    ref = make_project(tmp_path / "ref", 10)
+    assert run_subprocess(ref, pkg, "--set", "scale.sleep_s=0.2").returncode == 0
+    root = make_project(tmp_path / "proj", 10)
+    cmd = [sys.executable, "-m", "pipeline.cli", "dataset", "--task", "toy", "--root", str(root), "--scheduler",
+           "sync", "--quiet", "--set", "scale.sleep_s=0.2"]
+    proc = subprocess.Popen(cmd, env=env_with(pkg), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while len(_committed(root, "scale")) < 4 and time.time() < deadline:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = {s: _committed(root, s) for s in STAGES}
+    assert 4 <= len(done_before["scale"]) < 10, done_before
+    r = run_subprocess(root, pkg, "--set", "scale.sleep_s=0.2")
+    assert r.returncode == 0, r.stderr
+    m = newest(root)
+    for s in ("load", "scale", "smooth"):
+        computed = set(m["stages"][s]["computed"])
+        assert not computed & done_before[s], f"{s} recomputed finished episodes"
+        assert computed | done_before[s] == {f"ep{i:03d}" for i in range(10)}
+    a, b = store_arrays(ref), store_arrays(root)
+    assert sorted(a) == sorted(b)
+    for e in a:
+        assert a[e]["z"].tobytes() == b[e]["z"].tobytes()
+
+
+def test_partial_and_corrupt_entries_are_never_read(tmp_path):
+    make_project(tmp_path, 3)
+    run(tmp_path)
+    ref = store_arrays(tmp_path)
+    store = CacheStore(tmp_path / "cache")
+    # a partial write (no commit record, left in .tmp by a killed writer) and an uncommitted folder in place
+    m = newest(tmp_path)
+    key = m["stages"]["smooth"]["keys"]["ep001"]
+    entry = store.path("smooth", key)
+    chunk = next(p for p in sorted((entry / "z").rglob("*")) if p.is_file() and p.name != "zarr.json")
+    chunk.write_bytes(b"\x00garbage" * 4)  # corrupt after commit
+    rc, m = run(tmp_path, "--force", "finish")
+    assert rc == 0
+    assert m["stages"]["smooth"]["computed"] == ["ep001"]  # detected on read, recomputed
+    out = store_arrays(tmp_path)
+    for e in ref:
+        np.testing.assert_array_equal(out[e]["z"], ref[e]["z"])
+    # an entry without its commit record does not count as cached
+    (store.path("scale", m["stages"]["scale"]["keys"]["ep002"]) / "commit.json").unlink()
+    rc, m = run(tmp_path)
+    assert m["stages"]["scale"]["computed"] == ["ep002"]
+    assert m["stages"]["smooth"]["computed"] == []  # same result, same keys downstream
+
+
+def test_only_runs_one_stage_and_force_recomputes_it(tmp_path):
+    make_project(tmp_path, 3)
+    rc, m = run(tmp_path, "--only", "scale")
+    assert rc == 0 and set(m["stages"]) == {"load", "scale"}
+    assert not (tmp_path / "datasets/toy/dataset.zarr").exists()
+    rc, m = run(tmp_path, "--only", "scale", "--force", "scale")
+    assert counts(m) == {"load": (0, 3), "scale": (3, 0)}
+
+
+def test_cache_gc_keeps_what_the_latest_run_uses(tmp_path, capsys):
+    make_project(tmp_path, 3)
+    run(tmp_path, "--set", "smooth.window=5")
+    run(tmp_path)
+    n_before = len(CacheStore(tmp_path / "cache").entries())
+    assert cli_main(["cache", "gc", "--root", str(tmp_path)]) == 0
+    left = CacheStore(tmp_path / "cache").entries()
+    assert len(left) < n_before
+    assert counts(run(tmp_path)[1]) == {n: (0, 3) for n in STAGES}  # nothing the latest run used was removed
+    assert "removed" in capsys.readouterr().out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_existing_dask_cluster_gives_identical_keys_and_bytes_to_sync(tmp_path):
+    pkg = copy_toy_package(tmp_path / "pkg")
+    port = _free_port()
+    env = env_with(pkg)
+    env["OMP_NUM_THREADS"] = "1"
+    bindir = Path(sys.executable).parent
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        addr = f"tcp://127.0.0.1:{port}"
+        time.sleep(1.0)
+        for _ in range(2):
+            procs.append(subprocess.Popen([str(bindir / "dask"), "worker", addr, "--nthreads", "1", "--nworkers", "1",
+                                           "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        with Client(addr, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=60)
+        a = make_project(tmp_path / "dist", 6)
+        b = make_project(tmp_path / "sync", 6)
+        ra = run_subprocess(a, pkg, scheduler=addr, timeout=180)
+        assert ra.returncode == 0, ra.stderr
+        assert run_subprocess(b, pkg).returncode == 0
+        ma, mb = newest(a), newest(b)
+        assert ma["executor"] == f"dask({addr})"
+        assert {n: s["keys"] for n, s in ma["stages"].items()} == {n: s["keys"] for n, s in mb["stages"].items()}
+        sa, sb = store_arrays(a), store_arrays(b)
+        for e in sb:
+            assert sa[e]["z"].tobytes() == sb[e]["z"].tobytes()
+        ca = {(s, k): json.loads((p / "commit.json").read_text())["arrays"] for s, k, p in CacheStore(a / "cache").entries()}
+        cb = {(s, k): json.loads((p / "commit.json").read_text())["arrays"] for s, k, p in CacheStore(b / "cache").entries()}
+        assert ca == cb  # every array of every entry byte-identical (same digests)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()

@@ -1,0 +1,425 @@
+"""Record simulated Aria demonstrations: ``egozero record --task bread --episodes N [--seed S]``.
+
+Each recording is content-addressed by (task, episode seed, parameters, simulator code fingerprint) under
+``recordings/<task>/.store/<key>/`` and linked as ``recordings/<task>/ep<NNNN>``; a finished recording is
+never redone, and a recording is moved into place only once completely written.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipeline.camera import Camera, fisheye624
+from pipeline.hands import openpose_to_aria, palm_centre
+from pipeline.hashing import code_fingerprint, hash_parts
+from pipeline.se3 import apply, inv, make_T
+
+from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
+from .demo import Demonstrator, Head
+from .tasks import Layout, Task, door_T, get_task, keypoints_world, prompt
+from .world import bone_poses, build_record_xml, sample_scene
+
+# A fixed simulated device: the RGB camera relative to the left SLAM camera (device frame).
+T_DEVICE_RGB = make_T(Rotation.from_euler("xyz", [-4.0, 21.0, 3.0], degrees=True).as_matrix(), [-0.0045, -0.0116, -0.0046])
+# Fisheye624 distortion of the simulated RGB sensor (k0..k5, p0, p1, s0..s3): plausible, non-zero.
+DISTORTION = (0.025, -0.012, 0.004, -0.0008, 0.0, 0.0, 4e-4, -3e-4, -6e-4, 2e-4, 3e-4, -1e-4)
+
+
+@dataclass(frozen=True)
+class RecordParams:
+    width: int = 512  # square RGB image; Aria's full resolution is 1408
+    fps: float = 15.0
+    render_half_fov_deg: float = 56.0  # pinhole rendered then remapped to the fisheye; beyond it: black
+    slam_hz: float = 200.0
+    hand_hz: float = 30.0
+    calib_hz: float = 1.0
+    demos_per_recording: int = 1
+    jpeg_quality: int = 95
+    time_offset_ms: float = 4.3  # TimeOffsetSec_Device_Camera of the RGB camera
+    # error model (README: "Simulated sensor errors")
+    slam_pos_sigma_m: float = 0.001
+    slam_rot_sigma_deg: float = 0.1
+    mps_bias_sigma_m: float = 0.008
+    mps_frame_sigma_m: float = 0.003
+    mps_normal_sigma_deg: float = 3.0
+    hm_shape_sigma_m: float = 0.005
+    hm_depth_sigma_m: float = 0.08
+    hm_lateral_sigma_m: float = 0.02
+    hm_rot_sigma_deg: float = 10.0
+    hm_missing_fraction: float = 0.05
+
+
+def rgb_camera(p: RecordParams) -> Camera:
+    f = 610.0 * p.width / 1408.0
+    c = (p.width - 1) / 2.0
+    return fisheye624([f, c + 0.7 * p.width / 512, c - 0.4 * p.width / 512, *DISTORTION], p.width, p.width, 80.0)
+
+
+class FisheyeRemap:
+    """Maps a wide pinhole render onto the Aria fisheye image (cv2.remap with precomputed maps)."""
+
+    def __init__(self, cam: Camera, half_fov_deg: float):
+        import cv2
+
+        self.cv2 = cv2
+        f = cam.params[0]
+        self.size = int(np.ceil(2 * f * np.tan(np.radians(half_fov_deg)) / 2) * 2)
+        self.f_pin = f
+        self.fovy = float(np.degrees(2 * np.arctan(self.size / 2 / self.f_pin)))
+        uu, vv = np.meshgrid(np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float))
+        rays = cam.unproject(np.stack([uu, vv], -1))
+        theta = np.degrees(np.arccos(np.clip(rays[..., 2], -1, 1)))
+        c = self.size / 2 - 0.5
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = self.f_pin * rays[..., 0] / rays[..., 2] + c
+            my = self.f_pin * rays[..., 1] / rays[..., 2] + c
+        bad = (theta > half_fov_deg) | ~np.isfinite(mx) | ~np.isfinite(my)
+        mx[bad], my[bad] = -10, -10
+        self.mx, self.my = mx.astype(np.float32), my.astype(np.float32)
+
+    def __call__(self, img: np.ndarray) -> np.ndarray:
+        return self.cv2.remap(img, self.mx, self.my, self.cv2.INTER_LINEAR, borderMode=self.cv2.BORDER_CONSTANT)
+
+
+def _set_mocap(model, data, name: str, T: np.ndarray) -> None:
+    import mujoco
+
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+    mid = model.body_mocapid[bid]
+    data.mocap_pos[mid] = T[:3, 3]
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    data.mocap_quat[mid] = [w, x, y, z]
+
+
+def _hidden_hand(kp: np.ndarray) -> np.ndarray:
+    return kp + np.array([0.0, 0.0, -5.0])  # under the floor, out of every view
+
+
+class _Demo:
+    """One demonstration inside a recording, with its own scene layout and time span."""
+
+    def __init__(self, task: Task, rng: np.random.Generator, t_start: float):
+        h = float(rng.choice(task.table_heights))
+        self.layout: Layout = task.sample_layout(rng, h)
+        self.demo = Demonstrator(task, self.layout, rng, start_delay=float(rng.uniform(0.4, 0.8)))
+        self.head = Head(self.layout, self.demo, rng)
+        self.t0 = t_start
+        self.t1 = t_start + self.demo.duration
+
+
+def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -> dict:
+    """Render one recording into ``out`` (created). Returns its summary."""
+    import mujoco
+
+    task = get_task(task_name)
+    rng = np.random.default_rng(seed)
+    cam = rgb_camera(params)
+    remap = FisheyeRemap(cam, params.render_half_fov_deg)
+    gap = 2.0  # hand out of view between demonstrations
+    demos, t = [], 0.0
+    for _ in range(params.demos_per_recording):
+        demos.append(_Demo(task, rng, t))
+        t = demos[-1].t1 + gap
+    total = demos[-1].t1
+    scene = sample_scene(rng)
+    xml, assets, _ = build_record_xml(task, demos[0].layout, scene, remap.size, remap.fovy, demos[0].demo.shape.scale)
+    models = []
+    for d in demos:  # one model per demonstration: the table height and layout change between them
+        xml, assets, _ = build_record_xml(task, d.layout, scene, remap.size, remap.fovy, d.demo.shape.scale)
+        models.append(mujoco.MjModel.from_xml_string(xml, assets=assets))
+
+    def which(t: float) -> int:
+        for i, d in enumerate(demos):
+            if t < d.t1 + gap / 2:
+                return i
+        return len(demos) - 1
+
+    def head_T(t: float) -> np.ndarray:
+        i = which(t)
+        d = demos[i]
+        return d.head.T_world_cam(float(np.clip(t - d.t0, 0.0, d.demo.duration)))
+
+    def hand_state(t: float):
+        i = which(t)
+        d = demos[i]
+        tl = t - d.t0
+        st = d.demo.state(float(np.clip(tl, 0.0, d.demo.duration)))
+        present = 0.0 <= tl <= d.demo.duration
+        return i, st, present
+
+    t_dev0 = 12.0 + rng.uniform(0, 5)  # device clock at the start of the recording (s)
+    utc_offset_ns = 1_700_000_000_000_000_000
+    offset = params.time_offset_ms * 1e-3
+    # ---------------------------------------------------------------- SLAM trajectory (noisy)
+    t_slam = np.arange(0.0, total + 1e-9, 1.0 / params.slam_hz)
+    T_wc = np.stack([head_T(t) for t in t_slam])
+    T_wd_true = T_wc @ inv(T_DEVICE_RGB)
+    noise_R = Rotation.from_rotvec(rng.normal(0, np.radians(params.slam_rot_sigma_deg) / np.sqrt(3), (len(t_slam), 3)))
+    T_wd = T_wd_true.copy()
+    T_wd[:, :3, :3] = noise_R.as_matrix() @ T_wd_true[:, :3, :3]
+    T_wd[:, :3, 3] += rng.normal(0, params.slam_pos_sigma_m / np.sqrt(3), (len(t_slam), 3))
+    t_slam_us = np.round((t_dev0 + t_slam) * 1e6).astype(np.int64)
+    out.mkdir(parents=True)
+    write_trajectory(out / "mps/slam/closed_loop_trajectory.csv", t_slam_us, T_wd, utc_offset_ns)
+    t_cal = np.arange(0.0, total + 1e-9, 1.0 / params.calib_hz)
+    write_online_calibration(out / "mps/slam/online_calibration.jsonl", np.round((t_dev0 + t_cal) * 1e6).astype(np.int64),
+                             list(cam.params), T_DEVICE_RGB, offset, utc_offset_ns, cam.width)
+    # ---------------------------------------------------------------- MPS hand tracking (noisy)
+    t_hand = np.arange(0.0, total + 1e-9, 1.0 / params.hand_hz)
+    bias = {i: rng.normal(0, params.mps_bias_sigma_m, 3) for i in range(len(demos))}
+    conf, lm_dev, T_dw, pn, wn = [], [], [], [], []
+    sig_n = np.radians(params.mps_normal_sigma_deg) / np.sqrt(2)
+    for t in t_hand:
+        i, st, present = hand_state(t)
+        T_wd_t = head_T(t) @ inv(T_DEVICE_RGB)
+        kp_cam = apply(inv(head_T(t)), st.kp_world[None])[0]
+        vis = present and _visible(cam, kp_cam)
+        T_dev_world = inv(T_wd_t)
+        kp_dev = apply(T_dev_world, st.kp_world[None])[0]
+        e = bias[i] + rng.normal(0, params.mps_frame_sigma_m, 3)
+        lm = openpose_to_aria(kp_dev) + e + rng.normal(0, params.mps_frame_sigma_m / 2, (21, 3))
+        Tw = T_dev_world @ st.T_world_palm
+        Tw[:3, 3] += e
+        Tw[:3, :3] = Rotation.from_rotvec(rng.normal(0, sig_n, 3)).as_matrix() @ Tw[:3, :3]
+        z = Tw[:3, 2]
+        conf.append(float(rng.uniform(0.93, 0.99)) if vis else -1.0)
+        lm_dev.append(lm)
+        T_dw.append(Tw)
+        pn.append(Rotation.from_rotvec(rng.normal(0, sig_n, 3)).apply(z))
+        wn.append(Rotation.from_rotvec(rng.normal(0, sig_n, 3)).apply(z))
+    write_hand_tracking(out / "mps/hand_tracking/hand_tracking_results.csv", np.round((t_dev0 + t_hand) * 1e6).astype(np.int64),
+                        np.array(conf), np.array(lm_dev), np.array(T_dw), np.array(pn), np.array(wn))
+    # ---------------------------------------------------------------- RGB frames, hand model, ground truth
+    n_frames = int(np.floor(total * params.fps)) + 1
+    t_frames = np.arange(n_frames) / params.fps  # true exposure times (recording clock)
+    writer = FrameWriter(out / "rgb", cam.width, cam.height, params.fps, params.jpeg_quality)
+    renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
+    datas = [mujoco.MjData(m) for m in models]
+    shape_err = {i: rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3)) for i in range(len(demos))}
+    gt_T, gt_kp, gt_poses, gt_door, gt_demo, hm_kp, hm_valid, hand_vis = [], [], [], [], [], [], [], []
+    names = [o.name for o in task.objects]
+    for k, t in enumerate(t_frames):
+        i, st, present = hand_state(t)
+        m, d, r = models[i], datas[i], renderers[i]
+        T = head_T(t)
+        spec_by = {o.name: o for o in task.objects}
+        for nme in names:
+            _set_mocap(m, d, nme, st.poses[nme])
+            if spec_by[nme].door:
+                _set_mocap(m, d, f"{nme}_door", st.poses[nme] @ door_T(spec_by[nme], st.door))
+        kp = st.kp_world if present else _hidden_hand(st.kp_world)
+        mids, quats, halves = bone_poses(kp)
+        for b in range(len(mids)):
+            bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"bone{b}")
+            mid = m.body_mocapid[bid]
+            d.mocap_pos[mid], d.mocap_quat[mid] = mids[b], quats[b]
+            m.geom_size[m.body_geomadr[bid], 1] = halves[b]
+        palm_T = st.T_world_palm.copy()
+        palm_T[:3, 3] = palm_centre(kp) + palm_T[:3, :3] @ np.array([0, 0, 0.004])
+        _set_mocap(m, d, "palm", palm_T)
+        for j in range(21):
+            _set_mocap(m, d, f"kp{j}", make_T(np.eye(3), kp[j]))
+        T_mj = T.copy()
+        T_mj[:3, :3] = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+        _set_mocap(m, d, "head", T_mj)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        r.update_scene(d, camera="rgb")
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        img = remap(r.render())
+        writer.write(img, int(round((t_dev0 + t - offset) * 1e9)))
+        kp_cam = apply(inv(T), st.kp_world[None])[0]
+        vis = present and _visible(cam, kp_cam)
+        # HaMeR-like model output: good local shape, poor global placement
+        c = kp_cam.mean(0)
+        Rn = Rotation.from_rotvec(rng.normal(0, np.radians(params.hm_rot_sigma_deg) / np.sqrt(3), 3)).as_matrix()
+        tn = np.array([rng.normal(0, params.hm_lateral_sigma_m), rng.normal(0, params.hm_lateral_sigma_m),
+                       rng.normal(0, params.hm_depth_sigma_m)])
+        local = kp_cam - c + shape_err[i] + rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3))
+        hm_kp.append(local @ Rn.T + c + tn)
+        hm_valid.append(bool(vis and rng.random() >= params.hm_missing_fraction))
+        hand_vis.append(vis)
+        gt_T.append(T)
+        gt_kp.append(st.kp_world if present else np.full((21, 3), np.nan))
+        gt_poses.append(np.stack([st.poses[n] for n in names]))
+        gt_door.append(st.door)
+        gt_demo.append(i if present else -1)
+    writer.close()
+    for r in renderers:
+        r.close()
+    hm_kp = np.array(hm_kp)
+    hm_kp[~np.array(hm_valid)] = 0.0
+    (out / "hand_model").mkdir()
+    np.savez(out / "hand_model/keypoints.npz", keypoints_cam=hm_kp.astype(np.float32), valid=np.array(hm_valid),
+             capture_timestamp_ns=np.array(writer.stamps, np.int64), order="openpose",
+             model="simulated HaMeR-like (see README: simulated sensor errors)")
+    # ground truth, per demonstration: keypoints at its start and success at its end
+    demos_gt = []
+    for i, dm in enumerate(demos):
+        fin = dm.demo.final_state()
+        ok, why = task.success(task, dm.layout, fin.poses, fin.door)
+        kw = keypoints_world(task, dm.layout)
+        demos_gt.append({"t_start_s": dm.t0, "t_end_s": dm.t1, "t_grasp_s": dm.t0 + dm.demo.t_grasp,
+                         "success": bool(ok), "success_reason": why, "prompt": prompt(task, dm.layout),
+                         "target": dm.layout.target, "table_height": dm.layout.table_height,
+                         "hand_scale": dm.demo.shape.scale, "standing": dm.head.standing,
+                         "head_translation_m": float(np.linalg.norm(dm.head.move)),
+                         "keypoints_world_t0": {k: list(map(float, v)) for k, v in kw.items()},
+                         "object_poses_t0": {k: v.tolist() for k, v in dm.layout.poses.items()}})
+    gt = out / "ground_truth"
+    gt.mkdir()
+    np.savez(gt / "frames.npz", T_world_cam=np.array(gt_T), t_true_s=t_dev0 + t_frames, hand_kp_world=np.array(gt_kp),
+             object_poses=np.array(gt_poses), door_angle=np.array(gt_door), demo_index=np.array(gt_demo),
+             hand_visible=np.array(hand_vis), T_device_rgb=T_DEVICE_RGB, T_world_device_true=T_wd_true,
+             t_slam_s=t_dev0 + t_slam)
+    meta = {"task": task_name, "seed": int(seed), "params": dataclasses.asdict(params), "object_names": names,
+            "point_names": task.point_names(), "camera": cam.to_dict(), "t_device_start_s": t_dev0,
+            "time_offset_s": offset, "demos": demos_gt, "frames": n_frames}
+    (gt / "episode.json").write_text(json.dumps(meta, indent=1))
+    return {"frames": n_frames, "success": all(d["success"] for d in demos_gt), "demos": len(demos)}
+
+
+def _visible(cam: Camera, kp_cam: np.ndarray, half_fov_deg: float = 56.0) -> bool:
+    _, ok = cam.project(kp_cam)
+    theta = np.degrees(np.arctan2(np.hypot(kp_cam[:, 0], kp_cam[:, 1]), kp_cam[:, 2]))
+    return bool(np.mean(ok & (theta < half_fov_deg)) >= 0.5)
+
+
+# ------------------------------------------------------------------------------------ cached batch
+def episode_seed(seed: int, task: str, index: int) -> int:
+    return int(np.random.SeedSequence([seed, sum(map(ord, task)), index]).generate_state(1)[0])
+
+
+def recording_key(task: str, ep_seed: int, params: RecordParams) -> str:
+    return hash_parts("record", task, ep_seed, params, code_fingerprint("sim_eval.record"))
+
+
+def _record_task(task: str, ep_seed: int, params: RecordParams, store: str, key: str) -> dict:
+    final = Path(store) / key
+    if (final / "ground_truth/episode.json").exists():
+        return {"key": key, "status": "cached"}
+    tmp = Path(store) / f".tmp-{key}-{uuid.uuid4().hex}"
+    t0 = time.perf_counter()
+    try:
+        info = record_episode(task, ep_seed, params, tmp)
+        os.rename(tmp, final)
+    except FileExistsError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return {"key": key, "status": "cached"}
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {"key": key, "status": "recorded", "seconds": time.perf_counter() - t0, **info}
+
+
+def record(root: Path, task: str, episodes: int, seed: int = 0, params: RecordParams | None = None,
+           scheduler: str = "local", workers: int | None = None, progress: bool = True) -> list[dict]:
+    """Record ``episodes`` demonstrations into ``root/<task>/ep<NNNN>`` (cached). Returns one dict each."""
+    from tqdm import tqdm
+
+    from pipeline.executors import LazyExecutor
+
+    params = params or RecordParams()
+    get_task(task)
+    folder = root / task
+    store = folder / ".store"
+    store.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for i in range(episodes):
+        s = episode_seed(seed, task, i)
+        jobs.append((i, s, recording_key(task, s, params)))
+    todo = [j for j in jobs if not (store / j[2] / "ground_truth/episode.json").exists()]
+    results = {}
+    ex = LazyExecutor(scheduler, workers)
+    t0 = time.perf_counter()
+    try:
+        futs = {ex.submit(_record_task, task, s, params, str(store), key, key=f"record|{key[:12]}"): i
+                for i, s, key in todo}
+        for f in tqdm(ex.as_completed(list(futs)), total=len(futs), desc=f"record {task}", disable=not progress,
+                      unit="demo"):
+            r = f.result()
+            results[r["key"]] = r
+    finally:
+        ex.close()
+    wall = time.perf_counter() - t0
+    # the visible set: exactly these episodes
+    for p in folder.iterdir():
+        if p.is_symlink():
+            p.unlink()
+    for i, s, key in jobs:
+        os.symlink(Path(".store") / key, folder / f"ep{i:04d}")
+    out = [{"episode": f"ep{i:04d}", "seed": s, "key": key, **results.get(key, {"status": "cached"})}
+           for i, s, key in jobs]
+    frames = sum(r.get("frames", 0) for r in out if r["status"] == "recorded")
+    summary = {"task": task, "episodes": episodes, "recorded": len(todo), "wall_s": round(wall, 2),
+               "frames_recorded": frames, "fps_total": round(frames / wall, 2) if todo and wall > 0 else None,
+               "executor": ex.name, "params": dataclasses.asdict(params), "seed": seed}
+    (folder / "record_summary.json").write_text(json.dumps({"summary": summary, "episodes": out}, indent=1))
+    if todo:
+        from .pictures import contact_sheet, head_trajectories
+
+        contact_sheet(folder, [f"ep{i:04d}" for i, _, _ in jobs], folder / "contact_sheet.png")
+        head_trajectories(folder, [f"ep{i:04d}" for i, _, _ in jobs], folder / "head_trajectories.png")
+    return out
+
+
+def ensure_recordings(layout, task: str, episodes: int | None, scheduler: str = "local", workers: int | None = None,
+                      sets: list[str] | None = None) -> None:
+    """``make dataset`` without RECORDINGS=: record the simulated default on demand (cached)."""
+    n = episodes or int(os.environ.get("EGOZERO_EPISODES", "100"))
+    record(layout.root / "recordings", task, n, params=params_from_sets(sets or []), scheduler=scheduler,
+           workers=workers)
+
+
+def params_from_sets(sets: list[str]) -> RecordParams:
+    from pipeline.stage import parse_value
+
+    kw = {}
+    fields = {f.name: f for f in dataclasses.fields(RecordParams)}
+    for s in sets:
+        lhs, _, rhs = s.partition("=")
+        scope, _, name = lhs.partition(".")
+        if scope != "record":
+            continue
+        if name not in fields:
+            raise ValueError(f"record has no parameter {name!r}; it has {sorted(fields)}")
+        v = parse_value(rhs)
+        kw[name] = type(getattr(RecordParams(), name))(v)
+    return RecordParams(**kw)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from pipeline.tasks import Layout as ProjectLayout
+
+    layout = ProjectLayout.from_env(args.root)
+    params = params_from_sets(args.sets)
+    out = record(layout.root / "recordings", args.task, args.episodes, seed=args.seed, params=params,
+                 scheduler=args.scheduler, workers=args.workers)
+    s = json.loads((layout.root / "recordings" / args.task / "record_summary.json").read_text())["summary"]
+    print(f"{args.task}: {s['episodes']} episodes, {s['recorded']} recorded in {s['wall_s']} s "
+          f"({s['frames_recorded']} frames, {s['fps_total']} frames/s) on {s['executor']}; "
+          f"{len(out) - s['recorded']} cached -> {layout.root / 'recordings' / args.task}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("record", help="record simulated Aria demonstrations (cached, parallel on Dask)")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--root", default=None)
+    p.add_argument("--scheduler", default="local")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="record.PARAM=VALUE")
+    p.set_defaults(func=cmd_record)

@@ -201,7 +201,8 @@ class Runner:
     def sources(self) -> list[EpisodeSource]:
         memo = DigestMemo(Path(self.cfg.cache_root) / "digests.json")
         disc = self.dag.discover or discover_folders
-        srcs = disc(self.cfg.recordings, memo)
+        root = next(st for st in self.dag.stages if not st.upstream)
+        srcs = disc(self.cfg.recordings, memo, self.info[root.name].params)
         memo.save()
         if self.cfg.episodes is not None:
             srcs = srcs[: self.cfg.episodes]

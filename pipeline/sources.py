@@ -63,7 +63,7 @@ def folder_digest(folder: Path, memo: DigestMemo) -> str:
     return h.hexdigest()
 
 
-def discover_folders(recordings: str, memo: DigestMemo | None = None) -> list[EpisodeSource]:
+def discover_folders(recordings: str, memo: DigestMemo | None = None, params=None) -> list[EpisodeSource]:
     """Default discovery: each sub-folder of ``recordings`` is one episode, id = folder name."""
     root = Path(recordings)
     if not root.is_dir():

@@ -1,0 +1,1 @@
+"""Processing stages of the EgoZero pipeline (one module each)."""

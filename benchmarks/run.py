@@ -11,7 +11,7 @@ import platform
 import time
 from pathlib import Path
 
-SUITES = ["engine"]
+SUITES = ["engine", "record"]
 
 
 def main() -> None:

@@ -1,0 +1,39 @@
+"""Recording speed: 100 bread demonstrations at the default 512x512, 15 fps, 2 LocalCluster workers,
+then the ingest stage over them (2 workers against 1)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _run(*args: str) -> float:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True,
+                       env={**os.environ, "MUJOCO_GL": "egl"})
+    if r.returncode:
+        raise RuntimeError(r.stderr[-2000:])
+    return time.perf_counter() - t0
+
+
+def run(out: Path, episodes: int = 100) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    (out / "datasets").mkdir(parents=True)
+    shutil.copytree(REPO / "datasets/bread", out / "datasets/bread")
+    wall = _run("record", "--task", "bread", "--episodes", str(episodes), "--root", str(out), "--workers", "2")
+    s = json.loads((out / "recordings/bread/record_summary.json").read_text())["summary"]
+    print(f"recorded {episodes} bread demos (512x512, 15 fps): {s['frames_recorded']} frames in {wall:.1f} s "
+          f"= {s['frames_recorded'] / wall:.1f} frames/s on 2 workers (target: 100 demos <= 600 s)")
+    t1 = _run("dataset", "--task", "bread", "--root", str(out), "--no-record", "--workers", "1", "--quiet")
+    shutil.rmtree(out / "cache")
+    t2 = _run("dataset", "--task", "bread", "--root", str(out), "--no-record", "--workers", "2", "--quiet")
+    print(f"ingest of {episodes} episodes: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x")
+    return {"episodes": episodes, "frames": s["frames_recorded"], "record_wall_s": round(wall, 1),
+            "record_fps": round(s["frames_recorded"] / wall, 1), "ingest_1w_s": round(t1, 1),
+            "ingest_2w_s": round(t2, 1), "ingest_speedup": round(t1 / t2, 2)}

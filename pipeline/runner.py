@@ -9,7 +9,6 @@ episodes that actually reached them).
 """
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import json
 import time
@@ -474,7 +473,3 @@ def latest_manifest(dataset_dir: Path) -> dict[str, Any] | None:
         except (json.JSONDecodeError, OSError):
             continue
     return next((d for d in docs if not d.get("only")), docs[0] if docs else None)
-
-
-def replace_params(params: Any, **kw: Any) -> Any:
-    return dataclasses.replace(params, **kw)

@@ -132,7 +132,6 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
         t = demos[-1].t1 + gap
     total = demos[-1].t1
     scene = sample_scene(rng)
-    xml, assets, _ = build_record_xml(task, demos[0].layout, scene, remap.size, remap.fovy, demos[0].demo.shape.scale)
     models = []
     for d in demos:  # one model per demonstration: the table height and layout change between them
         xml, assets, _ = build_record_xml(task, d.layout, scene, remap.size, remap.fovy, d.demo.shape.scale)

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.camera import Camera, fisheye624
-from pipeline.se3 import make_T
 
 TRAJECTORY = "mps/slam/closed_loop_trajectory.csv"
 CALIBRATION = "mps/slam/online_calibration.jsonl"
@@ -279,4 +278,4 @@ def recording_meta(folder: Path) -> dict:
 
 
 __all__ = ["RecordingError", "read_trajectory", "read_calibration", "read_hands", "read_hand_confidence",
-           "read_frames", "read_hand_model", "make_T"]
+           "read_frames", "read_hand_model"]

@@ -118,7 +118,8 @@ class CacheStore:
     def path(self, stage: str, key: str) -> Path:
         return self.root / stage / key[:2] / f"{key}.zarr"
 
-    def _read_commit(self, stage: str, key: str) -> dict[str, Any] | None:
+    def lookup(self, stage: str, key: str) -> dict[str, Any] | None:
+        """The commit record of a committed entry, else None (missing, partial or unreadable)."""
         p = self.path(stage, key) / COMMIT
         try:
             commit = json.loads(p.read_text())
@@ -129,10 +130,10 @@ class CacheStore:
         return commit if commit.get("key") == key else None
 
     def has(self, stage: str, key: str) -> bool:
-        return self._read_commit(stage, key) is not None
+        return self.lookup(stage, key) is not None
 
     def open(self, stage: str, key: str) -> Entry:
-        commit = self._read_commit(stage, key)
+        commit = self.lookup(stage, key)
         if commit is None:
             raise KeyError(f"no committed entry for stage {stage!r} key {key[:12]}")
         return Entry(self.path(stage, key), commit)

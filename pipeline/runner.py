@@ -115,7 +115,7 @@ def run_episode_task(cache_root: str, dag_ref: str, stage_name: str, eid: str, k
         return {**res, "status": "skipped", "why": why}
     store = CacheStore(cache_root)
     if not force:
-        commit = store._read_commit(stage_name, key)
+        commit = store.lookup(stage_name, key)
         if commit is not None:
             return {**res, "status": "cached", "drop": commit.get("drop")}
     t0 = time.perf_counter()
@@ -146,9 +146,10 @@ def run_fan_in_task(cache_root: str, dag_ref: str, stage_name: str, fkey: str, p
     eids = sorted(live) + [TASK_LEVEL]
     keys = {e: fan_in_episode_key(fkey, e) for e in eids}
     base = {"stage": stage_name, "seconds": 0.0}
-    if not force and all(store.has(stage_name, keys[e]) for e in eids):
-        return [{**base, "episode": e, "key": keys[e], "status": "cached",
-                 "drop": store.open(stage_name, keys[e]).drop} for e in eids]
+    commits = {e: store.lookup(stage_name, keys[e]) for e in eids}
+    if not force and all(c is not None for c in commits.values()):
+        return [{**base, "episode": e, "key": keys[e], "status": "cached", "drop": commits[e].get("drop")}
+                for e in eids]
     t0 = time.perf_counter()
     try:
         st = _dag(dag_ref)[stage_name]
@@ -320,7 +321,7 @@ class Runner:
                 "task_seconds": round(sum(r.get("seconds", 0.0) for r in rs.values()), 3),
                 "keys": {e: r["key"] for e, r in sorted(rs.items()) if r.get("key")},
                 "upstream": upstream_keys[n],
-                "plan": plan[n] if self.cfg.dry_run else [],
+                "plan": plan[n],
             }
             if not self.dag[n].upstream:
                 manifest["stages"][n]["digests"] = {e: by_id[e].digest for e in rs if e in by_id}
@@ -345,7 +346,7 @@ class Runner:
                 upstream_keys[name][eid] = ups
                 dep_handles = [handles.get((u, eid)) for u in st.upstream]
                 force = name in self.cfg.force and (name, eid) not in self._computed
-                commit = None if force else self.store._read_commit(name, key)
+                commit = None if force else self.store.lookup(name, key)
                 known_bad = _failed_deps(tuple(p for p in prev if p.get("status") != "pending"))
                 if known_bad:
                     results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "skipped",
@@ -357,8 +358,8 @@ class Runner:
                                           "drop": commit.get("drop")}
                     continue
                 results[name][eid] = {"stage": name, "episode": eid, "key": key, "status": "pending", "drop": None}
-                plan[name].append({"episode": eid, "key": key, "reason": self.reason(name, eid, ups, src)})
-                if self.cfg.dry_run:
+                if self.cfg.dry_run:  # why it would be computed: only worth working out when asked
+                    plan[name].append({"episode": eid, "key": key, "reason": self.reason(name, eid, ups, src)})
                     continue
                 deps = [h for h in dep_handles if h is not None]
                 fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
@@ -393,14 +394,14 @@ class Runner:
             return
         fkey = fan_in_key(info, live)
         force = st.name in self.cfg.force and (st.name, TASK_LEVEL) not in self._computed
-        cached = not force and all(self.store.has(st.name, fan_in_episode_key(fkey, e)) for e in list(live) + [TASK_LEVEL])
-        if cached:
-            rs = [{"stage": st.name, "episode": e, "key": fan_in_episode_key(fkey, e), "status": "cached",
-                   "drop": self.store.open(st.name, fan_in_episode_key(fkey, e)).drop} for e in list(live) + [TASK_LEVEL]]
+        keys = {e: fan_in_episode_key(fkey, e) for e in list(live) + [TASK_LEVEL]}
+        commits = {e: None if force else self.store.lookup(st.name, k) for e, k in keys.items()}
+        if all(c is not None for c in commits.values()):
+            rs = [{"stage": st.name, "episode": e, "key": keys[e], "status": "cached", "drop": commits[e].get("drop")}
+                  for e in keys]
         elif self.cfg.dry_run:
             plan[st.name].append({"episode": "*", "key": fkey, "reason": self.fan_in_reason(st.name)})
-            rs = [{"stage": st.name, "episode": e, "key": fan_in_episode_key(fkey, e), "status": "pending",
-                   "drop": None} for e in live]
+            rs = [{"stage": st.name, "episode": e, "key": keys[e], "status": "pending", "drop": None} for e in live]
         else:
             bar.total += 1
             rs = ex.submit(run_fan_in_task, self.cfg.cache_root, self.cfg.dag_ref, st.name, fkey, info.params,

@@ -50,6 +50,16 @@ def interpolate(times: np.ndarray, T: np.ndarray, query: np.ndarray) -> np.ndarr
     return make_T(R, t)
 
 
+def interpolate_pairs(T0: np.ndarray, T1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Per row, the pose a fraction ``w`` (N,) of the way from T0 (N, 4, 4) to T1 (N, 4, 4) on SE(3):
+    R0 exp(w log(R0^T R1)) for rotations, linear for translations."""
+    R0 = Rotation.from_matrix(T0[:, :3, :3])
+    rel = (R0.inv() * Rotation.from_matrix(T1[:, :3, :3])).as_rotvec()
+    R = (R0 * Rotation.from_rotvec(rel * w[:, None])).as_matrix()
+    t = (1 - w)[:, None] * T0[:, :3, 3] + w[:, None] * T1[:, :3, 3]
+    return make_T(R, t)
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
     """T_world_cam of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
     z = np.asarray(target, float) - np.asarray(eye, float)

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pipeline.camera import Camera, fisheye624
-from pipeline.hands import openpose_to_aria, palm_centre
+from pipeline.hands import OPENPOSE_BONES, openpose_to_aria, palm_centre
 from pipeline.hashing import code_fingerprint, hash_parts
 from pipeline.se3 import apply, inv, make_T
 
@@ -91,14 +91,23 @@ class FisheyeRemap:
         return self.cv2.remap(img, self.mx, self.my, self.cv2.INTER_LINEAR, borderMode=self.cv2.BORDER_CONSTANT)
 
 
-def _set_mocap(model, data, name: str, T: np.ndarray) -> None:
-    import mujoco
+class _Mocap:
+    """A model's mocap bodies by name, looked up once; ``set`` places one from a (4, 4) pose."""
 
-    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-    mid = model.body_mocapid[bid]
-    data.mocap_pos[mid] = T[:3, 3]
-    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
-    data.mocap_quat[mid] = [w, x, y, z]
+    def __init__(self, model, data):
+        import mujoco
+
+        self.model, self.data = model, data
+        self.body = {model.body(b).name: b for b in range(model.nbody)}
+        self.mid = {n: int(model.body_mocapid[b]) for n, b in self.body.items() if model.body_mocapid[b] >= 0}
+        self.bone_geom = [int(model.body_geomadr[self.body[f"bone{k}"]]) for k in range(len(OPENPOSE_BONES))]
+        self.mujoco = mujoco
+
+    def set(self, name: str, T: np.ndarray) -> None:
+        mid = self.mid[name]
+        self.data.mocap_pos[mid] = T[:3, 3]
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        self.data.mocap_quat[mid] = [w, x, y, z]
 
 
 def _hidden_hand(kp: np.ndarray) -> np.ndarray:
@@ -180,10 +189,10 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     sig_n = np.radians(params.mps_normal_sigma_deg) / np.sqrt(2)
     for t in t_hand:
         i, st, present = hand_state(t)
-        T_wd_t = head_T(t) @ inv(T_DEVICE_RGB)
-        kp_cam = apply(inv(head_T(t)), st.kp_world[None])[0]
+        T_wc_t = head_T(t)
+        kp_cam = apply(inv(T_wc_t), st.kp_world[None])[0]
         vis = present and _visible(cam, kp_cam)
-        T_dev_world = inv(T_wd_t)
+        T_dev_world = T_DEVICE_RGB @ inv(T_wc_t)
         kp_dev = apply(T_dev_world, st.kp_world[None])[0]
         e = bias[i] + rng.normal(0, params.mps_frame_sigma_m, 3)
         lm = openpose_to_aria(kp_dev) + e + rng.normal(0, params.mps_frame_sigma_m / 2, (21, 3))
@@ -203,34 +212,32 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     t_frames = np.arange(n_frames) / params.fps  # true exposure times (recording clock)
     writer = FrameWriter(out / "rgb", cam.width, cam.height, params.fps, params.jpeg_quality)
     renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
-    datas = [mujoco.MjData(m) for m in models]
+    mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
     shape_err = {i: rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3)) for i in range(len(demos))}
     gt_T, gt_kp, gt_poses, gt_door, gt_demo, hm_kp, hm_valid, hand_vis = [], [], [], [], [], [], [], []
     names = [o.name for o in task.objects]
     for k, t in enumerate(t_frames):
         i, st, present = hand_state(t)
-        m, d, r = models[i], datas[i], renderers[i]
+        mc, r = mocaps[i], renderers[i]
+        m, d = mc.model, mc.data
         T = head_T(t)
-        spec_by = {o.name: o for o in task.objects}
-        for nme in names:
-            _set_mocap(m, d, nme, st.poses[nme])
-            if spec_by[nme].door:
-                _set_mocap(m, d, f"{nme}_door", st.poses[nme] @ door_T(spec_by[nme], st.door))
+        for spec in task.objects:
+            mc.set(spec.name, st.poses[spec.name])
+            if spec.door:
+                mc.set(f"{spec.name}_door", st.poses[spec.name] @ door_T(spec, st.door))
         kp = st.kp_world if present else _hidden_hand(st.kp_world)
         mids, quats, halves = bone_poses(kp)
         for b in range(len(mids)):
-            bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"bone{b}")
-            mid = m.body_mocapid[bid]
+            mid = mc.mid[f"bone{b}"]
             d.mocap_pos[mid], d.mocap_quat[mid] = mids[b], quats[b]
-            m.geom_size[m.body_geomadr[bid], 1] = halves[b]
+            m.geom_size[mc.bone_geom[b], 1] = halves[b]
         palm_T = st.T_world_palm.copy()
         palm_T[:3, 3] = palm_centre(kp) + palm_T[:3, :3] @ np.array([0, 0, 0.004])
-        _set_mocap(m, d, "palm", palm_T)
-        for j in range(21):
-            _set_mocap(m, d, f"kp{j}", make_T(np.eye(3), kp[j]))
+        mc.set("palm", palm_T)
+        d.mocap_pos[[mc.mid[f"kp{j}"] for j in range(21)]] = kp
         T_mj = T.copy()
         T_mj[:3, :3] = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
-        _set_mocap(m, d, "head", T_mj)
+        mc.set("head", T_mj)
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
         r.update_scene(d, camera="rgb")

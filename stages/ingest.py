@@ -98,10 +98,8 @@ def _interp_hands(h, t_frames: np.ndarray, max_gap: float):
     valid = seen[i0] & seen[i1] & (t_frames - h.t_s[i0] <= max_gap) & (h.t_s[i1] - t_frames <= max_gap)
     valid &= (t_frames >= h.t_s[0]) & (t_frames <= h.t_s[-1])
     lm = (1 - w)[:, None, None] * h.landmarks_device[i0] + w[:, None, None] * h.landmarks_device[i1]
-    T = np.tile(np.eye(4), (len(t_frames), 1, 1))
-    for k in np.nonzero(valid)[0]:
-        T[k] = se3.interpolate(np.array([0.0, 1.0]), np.stack([h.T_device_wrist[i0[k]], h.T_device_wrist[i1[k]]]),
-                               np.array([w[k]]))[0]
+    T = se3.interpolate_pairs(h.T_device_wrist[i0], h.T_device_wrist[i1], w)
+    T[~valid] = np.eye(4)
 
     def nrm(a):
         v = (1 - w)[:, None] * a[i0] + w[:, None] * a[i1]

@@ -63,6 +63,14 @@ def hash_parts(*parts: Any) -> str:
     return sha256_text(canonical_json(list(parts)))
 
 
+def file_digest(path: Path) -> str:
+    """sha256 of a file's bytes; a missing file hashes as such (the stage then fails with its own error)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except FileNotFoundError:
+        return f"missing:{Path(path).name}"
+
+
 def array_digest(a: np.ndarray) -> str:
     """Digest of an array's dtype, shape and C-order bytes."""
     a = np.ascontiguousarray(a)

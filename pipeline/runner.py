@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from .cache import CacheStore, CorruptEntry
 from .executors import LazyExecutor
-from .hashing import canonical_json, hash_parts
+from .hashing import canonical_json, file_digest, hash_parts
 from .sources import DigestMemo, discover_folders
 from .stage import TASK_LEVEL, Dag, EpisodeSource, Inputs, Output, Stage, make_params
 
@@ -106,7 +106,7 @@ def _failed_deps(deps: tuple[dict[str, Any], ...]) -> str | None:
 
 
 def run_episode_task(cache_root: str, dag_ref: str, stage_name: str, eid: str, key: str, params: Any,
-                     upstream: dict[str, str], source: EpisodeSource | None, force: bool,
+                     upstream: dict[str, str], source: EpisodeSource | None, force: bool, context: dict[str, Any],
                      *deps: dict[str, Any]) -> dict[str, Any]:
     """Compute one (stage, episode) unless cached. Never raises for a stage's own error."""
     res = {"stage": stage_name, "episode": eid, "key": key, "drop": None, "seconds": 0.0}
@@ -127,7 +127,7 @@ def run_episode_task(cache_root: str, dag_ref: str, stage_name: str, eid: str, k
             current = (u, k)
             entries[u] = store.open(u, k)
         current = None
-        out = _check_output(st.fn(Inputs(eid, entries, source), params), f"stage {stage_name!r}")
+        out = _check_output(st.fn(Inputs(eid, entries, source, context), params), f"stage {stage_name!r}")
         store.write(stage_name, key, out, {"episode": eid}, overwrite=force)
     except CorruptEntry as e:
         bad = next(((u, k) for u, k in upstream.items() if store.path(u, k) == e.path), current)
@@ -141,7 +141,7 @@ def run_episode_task(cache_root: str, dag_ref: str, stage_name: str, eid: str, k
 
 
 def run_fan_in_task(cache_root: str, dag_ref: str, stage_name: str, fkey: str, params: Any,
-                    live: dict[str, dict[str, str]], force: bool) -> list[dict[str, Any]]:
+                    live: dict[str, dict[str, str]], force: bool, context: dict[str, Any]) -> list[dict[str, Any]]:
     store = CacheStore(cache_root)
     eids = sorted(live) + [TASK_LEVEL]
     keys = {e: fan_in_episode_key(fkey, e) for e in eids}
@@ -153,7 +153,7 @@ def run_fan_in_task(cache_root: str, dag_ref: str, stage_name: str, fkey: str, p
     t0 = time.perf_counter()
     try:
         st = _dag(dag_ref)[stage_name]
-        inputs = {e: Inputs(e, {u: store.open(u, k) for u, k in ups.items()}, None) for e, ups in live.items()}
+        inputs = {e: Inputs(e, {u: store.open(u, k) for u, k in ups.items()}, None, context) for e, ups in live.items()}
         outs = st.fn(inputs, params)
         if not isinstance(outs, dict) or set(outs) - set(eids):
             raise TypeError(f"fan-in stage {stage_name!r} must return a dict episode -> Output over its inputs")
@@ -191,8 +191,18 @@ class Runner:
         if cfg.only:
             self.dag[cfg.only]  # noqa: B018
         self.store = CacheStore(cfg.cache_root)
-        self.info = {s.name: StageInfo(s, make_params(s, cfg.overrides.get(s.name, {})), s.fingerprint())
-                     for s in self.dag.stages}
+        # what every stage may read besides its inputs: the task and its folder (labels, specs); files a
+        # stage's params name (``params.data_files(dataset_dir)``) enter its fingerprint by content
+        self.context = {"task": cfg.task, "dataset_dir": str(Path(cfg.dataset_dir).resolve())}
+        self.info = {}
+        for s in self.dag.stages:
+            params = make_params(s, cfg.overrides.get(s.name, {}))
+            fp = s.fingerprint()
+            if hasattr(params, "data_files"):
+                fp = hash_parts("fingerprint", fp, [(str(f.relative_to(Path(cfg.dataset_dir).resolve()))
+                                                     if f.is_relative_to(Path(cfg.dataset_dir).resolve()) else f.name,
+                                                     file_digest(f)) for f in params.data_files(Path(cfg.dataset_dir).resolve())])
+            self.info[s.name] = StageInfo(s, params, fp)
         self.selected = self.dag.upstream_closure(cfg.only) if cfg.only else set(self.dag.names)
         self.dataset_dir = Path(cfg.dataset_dir)
         self.previous = latest_manifest(self.dataset_dir)
@@ -363,7 +373,7 @@ class Runner:
                     continue
                 deps = [h for h in dep_handles if h is not None]
                 fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
-                                info.params, ups, src, force, *deps, key=f"{name}|{eid}|{key[:10]}|{uuid.uuid4().hex[:8]}")
+                                info.params, ups, src, force, self.context, *deps, key=f"{name}|{eid}|{key[:10]}|{uuid.uuid4().hex[:8]}")
                 handles[(name, eid)] = fut
                 futures.append(fut)
         if not futures:
@@ -405,7 +415,7 @@ class Runner:
         else:
             bar.total += 1
             rs = ex.submit(run_fan_in_task, self.cfg.cache_root, self.cfg.dag_ref, st.name, fkey, info.params,
-                           live, force, key=f"{st.name}|fan_in|{fkey[:10]}").result()
+                           live, force, self.context, key=f"{st.name}|fan_in|{fkey[:10]}").result()
             bar.update(1)
         for r in rs:
             if r["status"] == "computed":

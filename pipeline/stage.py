@@ -52,10 +52,12 @@ class EpisodeSource:
 class Inputs(Mapping[str, Any]):
     """One episode's inputs: upstream stage name -> cache ``Entry``; ``.source`` for the first stage."""
 
-    def __init__(self, episode_id: str, entries: dict[str, Any], source: EpisodeSource | None):
+    def __init__(self, episode_id: str, entries: dict[str, Any], source: EpisodeSource | None,
+                 context: dict[str, Any] | None = None):
         self.episode_id = episode_id
         self._entries = entries
         self.source = source
+        self.context = context or {}  # {"task", "dataset_dir"}
 
     def __getitem__(self, k: str) -> Any:
         try:

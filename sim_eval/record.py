@@ -283,6 +283,10 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
                          "head_translation_m": float(np.linalg.norm(dm.head.move)),
                          "keypoints_world_t0": {k: list(map(float, v)) for k, v in kw.items()},
                          "object_poses_t0": {k: v.tolist() for k, v in dm.layout.poses.items()}})
+    # what the operator knows at collection time (not ground truth): the task and each demo's instruction
+    (out / "metadata.json").write_text(json.dumps({
+        "task": task_name, "demos": [{"prompt": prompt(task, dm.layout), "t_start_s": t_dev0 + dm.t0,
+                                      "t_end_s": t_dev0 + dm.t1} for dm in demos]}, indent=1))
     gt = out / "ground_truth"
     gt.mkdir()
     np.savez(gt / "frames.npz", T_world_cam=np.array(gt_T), t_true_s=t_dev0 + t_frames, hand_kp_world=np.array(gt_kp),

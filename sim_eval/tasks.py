@@ -119,7 +119,9 @@ class Task:
 # ---------------------------------------------------------------------------------------------- bread
 BREAD = ObjectSpec(
     "bread", "a slice of bread",
-    (Geom("box", (0.05, 0.05, 0.008), (0, 0, 0.008), texture="bread"),),
+    (Geom("box", (0.05, 0.05, 0.008), (0, 0, 0.008), texture="bread"),
+     # the raised crust along one edge, as on a real slice: the slice has no rotational symmetry
+     Geom("box", (0.05, 0.011, 0.0025), (0.0, 0.039, 0.0185), rgba=(0.42, 0.24, 0.09, 1.0))),
     {"corner_fl": (-0.05, -0.05, 0.016), "corner_fr": (-0.05, 0.05, 0.016), "corner_bl": (0.05, -0.05, 0.016),
      "corner_br": (0.05, 0.05, 0.016), "centre": (0.0, 0.0, 0.016), "edge_f": (-0.05, 0.0, 0.016)},
     radius=0.072,
@@ -207,8 +209,9 @@ OVEN = ObjectSpec(
           Geom("box", (0.012, 0.006, 0.006), (-0.022, 0.05, 0.175), rgba=(0.6, 0.6, 0.6, 1)),
           Geom("box", (0.012, 0.006, 0.006), (-0.022, -0.13, 0.175), rgba=(0.6, 0.6, 0.6, 1))),
     door_hinge=(-_OV["dx"], 0.0, 0.04),
-    door_keypoints={"handle_l": (-0.035, -0.14, 0.175), "handle_r": (-0.035, 0.06, 0.175),
-                    "door_tl": (-0.016, -0.18, 0.20), "door_tr": (-0.016, 0.10, 0.20), "handle_c": (-0.035, -0.04, 0.175)},
+    # keypoints lie on visible surfaces (a tracked pixel is a surface point): the handle's front, not its axis
+    door_keypoints={"handle_l": (-0.043, -0.14, 0.175), "handle_r": (-0.043, 0.06, 0.175),
+                    "door_tl": (-0.016, -0.18, 0.20), "door_tr": (-0.016, 0.10, 0.20), "handle_c": (-0.043, -0.04, 0.175)},
     radius=0.2,
 )
 HANDLE_LOCAL = np.array([-0.035, -0.04, 0.175])  # door frame
@@ -252,7 +255,7 @@ OVEN_TASK = Task("oven", (OVEN,), (0.72, 0.76, 0.80), _oven_layout, _oven_keyfra
 # ---------------------------------------------------------------------------------------------- fruit
 def _fruit(name, prompt, size):
     return ObjectSpec(name, prompt, (Geom("ellipsoid", size, (0, 0, size[2]), texture=name),),
-                      {"top": (0, 0, 2 * size[2]), "centre": (0, 0, size[2])}, radius=max(size[:2]))
+                      {"top": (0, 0, 2 * size[2])}, radius=max(size[:2]))  # a surface point: the centre is never seen
 
 
 LEMON = _fruit("lemon", "a lemon", (0.04, 0.029, 0.029))
@@ -281,7 +284,7 @@ def _fruit_layout(rng, h):
 def _fruit_keyframes(task, layout, rng):
     spec = task.spec(layout.target)
     T = layout.poses[layout.target]
-    pick = T[:3, :3] @ np.asarray(spec.keypoints["centre"]) + T[:3, 3] + [0, 0, 0.005]
+    pick = T[:3, 3] + [0, 0, spec.geoms[0].size[2] + 0.005]  # the fruit's middle (ellipsoid centre)
     bowl = layout.poses["bowl"][:3, 3]
     place = bowl + [rng.normal(0, 0.02), rng.normal(0, 0.02), 0.01 + (pick[2] - T[2, 3])]
     return _pick_place_keyframes(pick, place, layout.target, rng, lift=0.15)

@@ -33,13 +33,18 @@ def texture(kind: str, seed: int, size: int = 256) -> np.ndarray:
     if kind == "bread":
         base = np.array([222, 184, 120]) * (0.75 + 0.35 * n)
         img = base.clip(0, 255).astype(np.uint8)
-        _blobs(rng, img, 90, 2, 6, [(150, 110, 60), (240, 215, 170), (120, 85, 40)])
+        _blobs(rng, img, 40, size // 40, size // 14, [(150, 110, 60), (245, 225, 185), (110, 75, 35)])
         cv2.rectangle(img, (0, 0), (size - 1, size - 1), (115, 70, 30), size // 14)
+        # the crust is thick on one side only, as on a real slice: the slice has no rotational symmetry
+        cv2.rectangle(img, (0, 0), (size - 1, size // 6), (90, 50, 20), -1)
     elif kind == "plate":
         img = np.full((size, size, 3), 235, np.uint8)
         for r in range(size // 2, 8, -size // 12):
             cv2.circle(img, (size // 2, size // 2), r, (40, 70, 160), 2, lineType=cv2.LINE_AA)
         _blobs(rng, img, 40, 3, 9, [(40, 70, 160), (200, 60, 60), (60, 140, 80)])
+        # a printed motif on one side (plates are decorated): it fixes the plate's rotation
+        cv2.ellipse(img, (size // 2, size // 2), (size // 2 - 4, size // 2 - 4), 0, -35, 35, (200, 40, 40), size // 10)
+        cv2.circle(img, (size // 2 + size // 5, size // 2), size // 14, (30, 30, 30), -1, lineType=cv2.LINE_AA)
     elif kind == "table":
         stripes = np.sin(np.linspace(0, rng.uniform(20, 40), size))[None, :, None]
         base = np.array(rng.uniform([120, 80, 50], [190, 140, 100])) * (0.8 + 0.12 * stripes + 0.15 * n)
@@ -63,6 +68,8 @@ def texture(kind: str, seed: int, size: int = 256) -> np.ndarray:
     elif kind == "bowl":
         img = (np.array([70, 120, 190]) * (0.8 + 0.3 * n)).clip(0, 255).astype(np.uint8)
         _blobs(rng, img, 60, 3, 8, [(240, 240, 240), (30, 60, 120), (240, 200, 60)])
+        cv2.rectangle(img, (0, 0), (size // 3, size - 1), (240, 240, 240), -1)  # a white band: fixes the rotation
+        _blobs(rng, img, 20, 4, 10, [(200, 40, 40), (30, 60, 120)])
     elif kind == "distractor":
         col = rng.uniform(40, 230, 3)
         img = (col * (0.6 + 0.6 * n)).clip(0, 255).astype(np.uint8)

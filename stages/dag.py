@@ -1,12 +1,28 @@
-"""The EgoZero DAG. Stages after ``ingest`` (hand fusion, correspondence, tracking, epipolar filter,
-triangulation, episode, MAD outliers, augmentation) land with their own issue; until then the DAG
-ends at ``ingest`` and publishes no training store."""
+"""The EgoZero DAG: an Aria recording -> object points and hand actions in the first camera frame.
+
+    ingest -> hand_fusion -> actions ----------------------------.
+       `----> correspondence -> tracking -> epipolar_filter -> triangulate -> episode -> outliers (fan-in)
+                                                                                 `-> augment -> quality
+The publish step writes ``datasets/<task>/dataset.zarr`` and ``datasets/<task>/report/`` (stages.report).
+"""
 from __future__ import annotations
 
 from pipeline.stage import Dag
 
+from .actions import actions
+from .augment import augment
+from .correspondence import correspondence
+from .epipolar_filter import epipolar_filter
+from .episode import episode
+from .hand_fusion import hand_fusion
 from .ingest import discover, ingest
+from .outliers import outliers
+from .quality import quality
+from .report import publish
+from .tracking import tracking
+from .triangulate import triangulate
 
 
 def build() -> Dag:
-    return Dag(stages=[ingest], publish=None, discover=discover)
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, epipolar_filter, triangulate, episode,
+                       outliers, augment, quality], publish=publish, discover=discover)

@@ -11,6 +11,7 @@ Attributes: camera (model dict), recording, segment, frames.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,6 +111,20 @@ def _interp_hands(h, t_frames: np.ndarray, max_gap: float):
     return lm, T, nrm(h.palm_normal_device), nrm(h.wrist_normal_device), np.where(valid, conf, -1.0), valid
 
 
+def _prompt(folder: Path, t0: float, t1: float) -> str | None:
+    """The instruction of the demonstration that overlaps [t0, t1] most, from the optional
+    ``metadata.json`` ({"demos": [{"prompt", "t_start_s", "t_end_s"}]}, device clock); None without one."""
+    f = folder / "metadata.json"
+    if not f.exists():
+        return None
+    try:
+        demos = json.loads(f.read_text())["demos"]
+        best = max(demos, key=lambda d: min(t1, d["t_end_s"]) - max(t0, d["t_start_s"]))
+        return str(best["prompt"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise RecordingError(f, f"unreadable metadata ({e})") from e
+
+
 @stage("ingest", params=IngestParams)
 def ingest(inputs, params: IngestParams) -> Output:
     src = inputs.source
@@ -149,5 +164,7 @@ def ingest(inputs, params: IngestParams) -> Output:
                 "mps_wrist_normal_device": wn, "mps_confidence": conf, "mps_valid": mps_valid,
                 "hand_kp_cam": hand_kp, "hand_valid": hand_valid},
         attrs={"camera": cal.camera.to_dict(), "recording": folder.name, "segment": seg,
-               "frames": int(len(t_frames)), "time_offset_s": cal.time_offset_s},
+               "recording_path": str(folder.resolve()), "frames": int(len(t_frames)),
+               "time_offset_s": cal.time_offset_s,
+               "prompt": _prompt(folder, float(t_frames[0]), float(t_frames[-1]))},
     )

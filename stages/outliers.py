@@ -1,0 +1,66 @@
+"""``outliers`` (fan-in): reject demonstrations whose object points are implausible, by the MAD rule.
+
+For each object point n and demonstration d: the distance from the fingertip midpoint at the first grasp
+to the point. Over demonstrations, threshold_n = median_n + ``k`` * MAD_n (normal-scaled, x1.4826). A
+demonstration is dropped when ``min_points`` or more of its points exceed their threshold (the release:
+k = 1, 2 points). Every rejection is listed with its reason.
+
+Outputs: per episode distances (N,) and exceed (N,); task level: thresholds (N,), median (N,), mad (N,),
+attrs rejected {episode: reason}.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.stage import TASK_LEVEL, Output, stage
+
+MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class MadParams:
+    k: float = 1.0
+    min_points: int = 2
+    enabled: bool = True
+
+
+def grasp_midpoint(actions: np.ndarray, first_grasp: int | None) -> np.ndarray:
+    i = first_grasp if first_grasp is not None else len(actions) - 1
+    return 0.5 * (actions[i, :3] + actions[i, 3:6])
+
+
+def mad_reject(dist: np.ndarray, k: float, min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """dist (D, N) -> (rejected (D,), exceed (D, N), threshold (N,), mad (N,))."""
+    med = np.median(dist, 0)
+    mad = MAD_TO_SIGMA * np.median(np.abs(dist - med), 0)
+    thr = med + k * mad
+    exceed = dist > thr
+    return exceed.sum(1) >= min_points, exceed, thr, mad
+
+
+@stage("outliers", upstream=("episode",), params=MadParams, fan_in=True)
+def outliers(inputs, params: MadParams) -> dict[str, Output]:
+    eids = sorted(inputs)
+    names = inputs[eids[0]]["episode"].attrs["point_names"] if eids else []
+    dist = np.array([np.linalg.norm(inputs[e]["episode"]["object_points"]
+                                    - grasp_midpoint(inputs[e]["episode"]["actions"],
+                                                     inputs[e]["episode"].attrs["first_grasp"]), axis=1)
+                     for e in eids]).reshape(len(eids), len(names))
+    if params.enabled and len(eids) >= 3:
+        rejected, exceed, thr, mad = mad_reject(dist, params.k, params.min_points)
+    else:
+        rejected, exceed = np.zeros(len(eids), bool), np.zeros_like(dist, bool)
+        thr, mad = np.full(len(names), np.inf), np.zeros(len(names))
+    out, reasons = {}, {}
+    for i, e in enumerate(eids):
+        why = None
+        if rejected[i]:
+            pts = [f"{names[n]} {100 * dist[i, n]:.1f} cm > {100 * thr[n]:.1f} cm" for n in np.nonzero(exceed[i])[0]]
+            why = f"MAD rule: {int(exceed[i].sum())} points beyond median + {params.k} MAD ({'; '.join(pts)})"
+            reasons[e] = why
+        out[e] = Output(arrays={"distance": dist[i], "exceed": exceed[i]}, drop=why)
+    out[TASK_LEVEL] = Output(arrays={"threshold": thr, "median": np.median(dist, 0) if len(eids) else thr, "mad": mad},
+                             attrs={"rejected": reasons, "episodes": len(eids), "point_names": names})
+    return out

@@ -1,0 +1,184 @@
+"""``tracking``: the mapped points through the frames before the first grasp (the object is still there).
+
+Classical backend (the paper used CoTracker3): OpenCV pyramidal Lucas-Kanade on the fisheye frames, each
+point tracked from the last frame where it was seen (so that it is picked up again after an occlusion),
+kept only if a backward track returns within ``fb_px`` of where it started. A visibility mask removes points
+covered by the hand: the fused hand's bones, projected into each frame and drawn ``hand_radius_m`` thick.
+
+A backend is one function ``track(frames, uv0, occluded, p) -> (uv (N, F, 2), visible (N, F))``; another
+(CoTracker3) plugs in through ``TrackingParams.backend``.
+
+Outputs: uv (N, F, 2) pixels (NaN where not visible) · visible (N, F) · frames (F,) episode frame indices,
+starting at 0 · hand_mask_frac (F,) fraction of the image the hand covers. Attributes: point_names.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from pipeline import se3
+from pipeline.camera import Camera
+from pipeline.hands import OPENPOSE_BONES
+from pipeline.stage import Output, stage
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    backend: str = "lucas_kanade"
+    window_px: int = 21  # LK window at 512 px width (scaled with the image)
+    levels: int = 3
+    fb_px: float = 1.0  # forward-backward agreement
+    hand_radius_m: float = 0.012  # finger half-width for the occlusion mask
+    hand_margin_px: float = 3.0
+    max_frames: int = 0  # 0: every frame before the first grasp
+    min_confidence: float = 0.5  # correspondences below it are not tracked
+    refine: bool = True  # align each tracked view to the first frame's patch (affine ECC): no drift
+    patch_px: int = 31  # refinement patch at 512 px width
+    min_ecc: float = 0.8  # a refined view correlating less with the first frame is dropped
+    max_refine_shift_px: float = 3.0
+
+
+def hand_masks(kp_cam0: np.ndarray, valid: np.ndarray, T_cam_cam0: np.ndarray, camera: Camera,
+               radius_m: float, margin_px: float) -> np.ndarray:
+    """(F, H, W) uint8 masks of the hand: every bone of kp_cam0 (F, 21, 3) drawn as a thick line in each
+    frame (camera poses T_cam_cam0 (F, 4, 4)); frames with an invalid hand get an empty mask."""
+    import cv2
+
+    F = len(kp_cam0)
+    masks = np.zeros((F, camera.height, camera.width), np.uint8)
+    for f in range(F):
+        if not valid[f]:
+            continue
+        kp = se3.apply(T_cam_cam0[f], kp_cam0[f][None])[0]
+        uv, ok = camera.project(kp)
+        f_px = camera.params[0]
+        for a, b in OPENPOSE_BONES:
+            if not (np.isfinite(uv[a]).all() and np.isfinite(uv[b]).all()):
+                continue
+            depth = max(min(kp[a, 2], kp[b, 2]), 0.05)
+            r = int(np.ceil(f_px * radius_m / depth + margin_px))
+            cv2.line(masks[f], tuple(np.round(uv[a]).astype(int)), tuple(np.round(uv[b]).astype(int)), 255, 2 * r)
+        for j in range(21):
+            if np.isfinite(uv[j]).all():
+                r = int(np.ceil(f_px * radius_m / max(kp[j, 2], 0.05) + margin_px))
+                cv2.circle(masks[f], tuple(np.round(uv[j]).astype(int)), r, 255, -1)
+    return masks
+
+
+def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: TrackingParams) -> tuple[np.ndarray, np.ndarray]:
+    """frames (F, H, W, 3) RGB, uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F)."""
+    import cv2
+
+    F, N = len(frames), len(uv0)
+    scale = frames.shape[2] / 512.0
+    win = int(round(p.window_px * scale)) | 1
+    lk = dict(winSize=(win, win), maxLevel=p.levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
+    uv = np.full((N, F, 2), np.nan)
+    vis = np.zeros((N, F), bool)
+    ok0 = np.all(np.isfinite(uv0), 1)
+    uv[ok0, 0], vis[ok0, 0] = uv0[ok0], True
+    last = np.where(ok0, 0, -1)  # frame where each point was last seen
+    pos = np.where(ok0[:, None], uv0, 0.0).astype(np.float32)
+    H, W = gray[0].shape
+    A = None
+    for t in range(1, F):
+        for src in np.unique(last[last >= 0]):
+            idx = np.nonzero(last == src)[0]
+            p0 = pos[idx].reshape(-1, 1, 2)
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(gray[src], gray[t], p0, None, **lk)
+            pb, stb, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[src], p1, None, **lk)
+            fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
+            good = (st[:, 0] == 1) & (stb[:, 0] == 1) & (fb < p.fb_px)
+            q = p1.reshape(-1, 2)
+            inside = (q[:, 0] >= 0) & (q[:, 0] <= W - 1) & (q[:, 1] >= 0) & (q[:, 1] <= H - 1)
+            good &= inside
+            qi = np.clip(np.round(q).astype(int), 0, [W - 1, H - 1])
+            good &= occluded[t][qi[:, 1], qi[:, 0]] == 0
+            for k, n in enumerate(idx):
+                if good[k]:
+                    uv[n, t], vis[n, t] = q[k], True
+        if p.refine:
+            seen = vis[:, t].copy()
+            uv[seen & ~ok0, t] = np.nan
+            r, okr, A = refine_to_first(gray[0], gray[t], np.where(ok0[:, None], uv0, 0.0), np.nan_to_num(uv[:, t]),
+                                        seen & ok0, p, A)
+            uv[:, t] = np.where(okr[:, None], r, np.nan)
+            vis[:, t] = okr
+        for n in np.nonzero(vis[:, t])[0]:
+            pos[n], last[n] = uv[n, t], t
+    return uv, vis
+
+
+def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np.ndarray, vis: np.ndarray,
+                    p: TrackingParams, A_prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Refine tracked points uv (N, 2) in ``gray`` against patches of the first frame ``gray0`` around uv0
+    (N, 2) with an affine ECC (initialised at the tracked point, with the previous frame's linear part
+    ``A_prev`` (N, 2, 2)). Chained optical flow drifts; this alignment to the first frame does not.
+    Returns the refined uv, the refined visibility and the linear parts."""
+    import cv2
+
+    N = len(uv0)
+    half = int(round(p.patch_px * gray0.shape[1] / 512.0)) // 2
+    H, W = gray.shape
+    out, ok = uv.copy(), vis.copy()
+    A = np.repeat(np.eye(2)[None], N, 0) if A_prev is None else A_prev.copy()
+    g = gray.astype(np.float32)
+    for n in range(N):
+        if not vis[n]:
+            continue
+        x0, y0 = np.round(uv0[n]).astype(int)
+        if x0 - half < 0 or y0 - half < 0 or x0 + half >= gray0.shape[1] or y0 + half >= gray0.shape[0]:
+            continue  # too close to the border for a full patch: keep the flow estimate
+        tmpl = gray0[y0 - half:y0 + half + 1, x0 - half:x0 + half + 1].astype(np.float32)
+        # warp: patch px (relative to its corner) -> image px; the patch centre maps to the tracked point
+        c = np.array([uv0[n][0] - (x0 - half), uv0[n][1] - (y0 - half)])
+        M = np.zeros((2, 3), np.float32)
+        M[:, :2] = A[n]
+        M[:, 2] = uv[n] - A[n] @ c
+        try:
+            cc, M = cv2.findTransformECC(tmpl, g, M, cv2.MOTION_AFFINE,
+                                         (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 1)
+        except cv2.error:
+            ok[n] = False
+            continue
+        q = M[:, :2] @ c + M[:, 2]
+        if cc < p.min_ecc or np.linalg.norm(q - uv[n]) > p.max_refine_shift_px * W / 512.0 \
+                or not (0 <= q[0] <= W - 1 and 0 <= q[1] <= H - 1):
+            ok[n] = False
+            continue
+        out[n], A[n] = q, M[:, :2]
+    return out, ok, A
+
+
+BACKENDS: dict[str, Callable[..., tuple[np.ndarray, np.ndarray]]] = {"lucas_kanade": lucas_kanade}
+
+
+@stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams)
+def tracking(inputs, params: TrackingParams) -> Output:
+    if params.backend not in BACKENDS:
+        raise ValueError(f"tracking.backend must be one of {sorted(BACKENDS)}, got {params.backend!r}")
+    ing, hf, co = inputs["ingest"], inputs["hand_fusion"], inputs["correspondence"]
+    first_grasp = inputs["actions"].attrs["first_grasp"]
+    T_all = len(ing["t_s"])
+    F = first_grasp if first_grasp is not None else T_all
+    if params.max_frames:
+        F = min(F, params.max_frames)
+    if F < 2:
+        raise ValueError(f"episode {inputs.episode_id}: the first grasp is at frame {first_grasp}: "
+                         "no frames to track the object in before it")
+    camera = Camera.from_dict(ing.attrs["camera"])
+    T_world_cam = ing["T_world_cam"][:F]
+    T_cam_cam0 = se3.inv(se3.inv(T_world_cam[0])[None] @ T_world_cam)
+    masks = hand_masks(hf["kp_cam0"][:F], hf["valid"][:F], T_cam_cam0, camera, params.hand_radius_m,
+                       params.hand_margin_px)
+    uv0 = co["uv0"].copy()
+    uv0[co["confidence"] < params.min_confidence] = np.nan
+    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params)
+    return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
+                          "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
+                  attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,
+                         "visible_fraction": float(vis.mean())})

@@ -11,7 +11,7 @@ import platform
 import time
 from pathlib import Path
 
-SUITES = ["engine", "record"]
+SUITES = ["engine", "record", "stages"]
 
 
 def main() -> None:

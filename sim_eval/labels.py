@@ -38,6 +38,32 @@ GROUPS = {
 PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
 
 
+def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
+    """Points (M, 3) on the surface of every geom of an object (box corners, cylinder rims, ellipsoid and
+    sphere rings), in world: their projected hull is the object's silhouette."""
+    from scipy.spatial.transform import Rotation
+
+    pts = []
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    for g in spec.geoms:
+        s = np.asarray(g.size, float)
+        if g.type == "box":
+            local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * s
+        elif g.type == "cylinder":
+            ring = np.stack([s[0] * np.cos(a), s[0] * np.sin(a)], 1)
+            local = np.concatenate([np.c_[ring, np.full(n, z)] for z in (-s[1], s[1])])
+        elif g.type in ("ellipsoid", "sphere"):
+            r = s if g.type == "ellipsoid" else np.repeat(s[0], 3)
+            local = np.concatenate([np.c_[r[0] * np.cos(a) * np.cos(e), r[1] * np.sin(a) * np.cos(e),
+                                          np.full(n, r[2] * np.sin(e))] for e in np.linspace(-1.4, 1.4, 7)])
+        else:
+            continue
+        R = Rotation.from_euler("xyz", g.euler).as_matrix()
+        q = local @ R.T + np.asarray(g.pos)
+        pts.append(q @ T_world_obj[:3, :3].T + T_world_obj[:3, 3])
+    return np.concatenate(pts)
+
+
 def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512) -> dict:
     import cv2
 
@@ -71,9 +97,17 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     # or, for a lone point, a disc of the object's apparent radius
     lut = dict(zip(names, uv))
     regions = {}
+    poses = {k: np.array(v) for k, v in meta["demos"][0]["object_poses_t0"].items()}
+    from .tasks import get_task as _get
+
+    spec_names = {o.name for o in _get(task).objects}
     for g, pts in groups.items():
         P = np.array([lut[p] for p in pts])
-        if len(pts) >= 3:
+        if g in spec_names:  # a whole object: its silhouette
+            sil = silhouette_world(_get(task).spec(g), poses[g])
+            q, ok = cam.project(se3.apply(se3.inv(gt["T_world_cam"][0]), sil[None])[0])
+            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
+        elif len(pts) >= 3:
             hull = cv2.convexHull(P.astype(np.float32))[:, 0]
         else:
             obj = pts[0].split("/")[0]

@@ -103,6 +103,7 @@ def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_siz
     ld = " ".join(f"{v:.3f}" for v in scene.light_dir)
     dif = scene.light_diffuse
     xml = f"""<mujoco model="{task.name}_record">
+  <compiler angle="radian"/>
   <visual><global offwidth="{pinhole_size}" offheight="{pinhole_size}"/><quality shadowsize="0"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.3 0.3 0.3"/></visual>
   <asset>{''.join(tex_xml)}

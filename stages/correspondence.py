@@ -142,7 +142,7 @@ def _translate(x: float, y: float) -> np.ndarray:
 
 
 def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: CorrespondenceParams,
-                    exclude: np.ndarray | None = None) -> list[tuple[float, np.ndarray]]:
+                    exclude: np.ndarray | None = None, rotate: bool = True) -> list[tuple[float, np.ndarray]]:
     """Masked NCC placements of ``tmpl`` (h, w, 3) in ``image`` over rotations and scales about the
     template's centre: per rotation the best (score, W (3, 3) template px -> image px), best first.
     Placements whose centre falls on ``exclude`` (H, W) are not considered. The score is texture
@@ -155,7 +155,7 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Co
     for s in p.scales:
         side = int(np.ceil(max(h, w) * s * 1.5)) | 1
         c_out = (side - 1) / 2.0
-        for a in np.arange(0.0, 360.0, p.angle_step_deg):
+        for a in (np.arange(0.0, 360.0, p.angle_step_deg) if rotate else [0.0]):
             M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
             M[:, 2] += c_out - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
             t = cv2.warpAffine(tmpl, M, (side, side), flags=cv2.INTER_LINEAR)
@@ -336,9 +336,10 @@ def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
             half = lambda a: cv2.resize(a, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)  # noqa: E731
             tm = np.ascontiguousarray(ref[y0:y1 + 1, x0:x1 + 1])
             found = template_search(half(tm), (half(tmask) > 127).astype(np.uint8) * 255,
-                                    half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude))
+                                    half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
+                                    rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
             S = np.diag([2.0, 2.0, 1.0])
-            cands += [(0.5 * sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
+            cands += [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
             how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
             centres: list[np.ndarray] = []
             radius = p.window_factor * float(np.max(np.linalg.norm(poly - poly.mean(0), axis=1))) + 10

@@ -36,7 +36,7 @@ class TrackingParams:
     min_confidence: float = 0.5  # correspondences below it are not tracked
     refine: bool = True  # align each tracked view to the first frame's patch (affine ECC): no drift
     patch_px: int = 31  # refinement patch at 512 px width
-    min_ecc: float = 0.8  # a refined view correlating less with the first frame is dropped
+    min_ecc: float = 0.8  # a refinement correlating less with the first frame is not used
     max_refine_shift_px: float = 3.0
 
 
@@ -143,13 +143,11 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
             cc, M = cv2.findTransformECC(tmpl, g, M, cv2.MOTION_AFFINE,
                                          (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 1)
         except cv2.error:
-            ok[n] = False
-            continue
+            continue  # no refinement: the flow estimate stands (the epipolar filter and RANSAC judge it)
         q = M[:, :2] @ c + M[:, 2]
         if cc < p.min_ecc or np.linalg.norm(q - uv[n]) > p.max_refine_shift_px * W / 512.0 \
                 or not (0 <= q[0] <= W - 1 and 0 <= q[1] <= H - 1):
-            ok[n] = False
-            continue
+            continue  # the patch changed too much (an edge point, parallax behind it): keep the flow estimate
         out[n], A[n] = q, M[:, :2]
     return out, ok, A
 

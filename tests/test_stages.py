@@ -1,0 +1,209 @@
+"""Processing stages with known answers: synthetic geometry, planted outliers, warped images."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline import se3
+from pipeline.camera import pinhole
+from sim_eval.hand import HandShape, keypoints_palm
+from sim_eval.record import RecordParams, rgb_camera
+from stages.actions import ActionParams, gripper_from_distance, moving_majority
+from stages.augment import AugmentParams, augment_episode
+from stages.correspondence import CorrespondenceParams, Labels, map_labels
+from stages.epipolar_filter import EpipolarParams, filter_track
+from stages.episode import EpisodeParams, select_frames
+from stages.hand_fusion import fuse_keypoints, kabsch, palm_frame
+from stages.outliers import mad_reject
+from stages.tracking import TrackingParams, lucas_kanade
+from stages.triangulate import TriangulateParams, triangulate_linear, triangulate_track
+
+REPO = Path(__file__).resolve().parents[1]
+FISHEYE = rgb_camera(RecordParams(width=512))
+
+
+def _random_T(rng, scale=0.3):
+    return se3.make_T(Rotation.random(random_state=rng).as_matrix(), rng.normal(0, scale, 3))
+
+
+def _hand(rng, n=1):
+    kp = keypoints_palm(HandShape(float(rng.uniform(0.85, 1.15))), float(rng.uniform(0, 1)))
+    return np.stack([se3.apply(_random_T(rng), kp[None])[0] + [0, 0, 0.5] for _ in range(n)])
+
+
+# ---------------------------------------------------------------- hand fusion
+def test_palm_frame_is_a_rigid_frame_that_moves_with_the_hand():
+    rng = np.random.default_rng(0)
+    kp = _hand(rng, 5)
+    T = palm_frame(kp)
+    R = T[:, :3, :3]
+    assert np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    assert np.allclose(T[:, :3, 3], kp[:, [1, 5, 9]].mean(1))
+    G = _random_T(rng)
+    assert np.allclose(palm_frame(se3.apply(G, kp[0][None])[0]), G @ T[0], atol=1e-12)
+
+
+def test_fuse_keypoints_recovers_the_truth_from_a_wrongly_placed_model_hand():
+    rng = np.random.default_rng(1)
+    T_len = 12
+    truth_world = _hand(rng, T_len)  # (T, 21, 3)
+    T_world_cam = np.stack([_random_T(rng, 0.5) for _ in range(T_len)])
+    truth_cam = se3.apply(se3.inv(T_world_cam), truth_world)
+    # the model: the right shape under a wrong rigid transform per frame
+    wrong = np.stack([_random_T(rng, 0.2) for _ in range(T_len)])
+    kp_model = se3.apply(wrong, truth_cam)
+    fused = fuse_keypoints(kp_model, palm_frame(truth_cam), T_world_cam)
+    truth_cam0 = se3.apply(se3.inv(T_world_cam[0]), truth_world)
+    assert np.max(np.abs(fused - truth_cam0)) < 1e-9
+
+
+def test_kabsch_recovers_a_rigid_transform():
+    rng = np.random.default_rng(2)
+    P = rng.normal(size=(4, 21, 3))
+    G = np.stack([_random_T(rng) for _ in range(4)])
+    assert np.allclose(kabsch(P, se3.apply(G, P)), G, atol=1e-10)
+
+
+# ---------------------------------------------------------------- actions and episodes
+def test_gripper_closes_below_seven_centimetres_with_a_moving_majority():
+    d = np.array([0.10] * 10 + [0.05] * 10 + [0.10] + [0.05] * 5 + [0.10] * 10)  # one open blip inside
+    g = gripper_from_distance(d, np.ones(len(d), bool), 15.0, ActionParams())
+    assert np.all(g[:9] == -1) and np.all(g[11:26] == 1) and np.all(g[-8:] == -1)
+    assert set(np.unique(g)) == {-1.0, 1.0}
+    assert moving_majority(np.array([1, 0, 1], bool), np.array([True, False, True]), 3).all()
+
+
+def test_episode_drops_stationary_points_and_keeps_gripper_changes():
+    a = np.zeros((6, 7))
+    a[:, 6] = -1
+    a[:, 0] = a[:, 3] = [0.0, 0.002, 0.004, 0.03, 0.031, 0.06]
+    a[4, 6] = 1  # a gripper change at a stationary point is kept
+    keep = select_frames(a, np.ones(6, bool), EpisodeParams())
+    assert keep.tolist() == [0, 3, 4, 5]
+    assert select_frames(a, np.ones(6, bool), EpisodeParams(subsample=2)).tolist() == [0, 4]
+
+
+def test_mad_rule_rejects_the_planted_demonstration():
+    rng = np.random.default_rng(3)
+    dist = 0.3 + rng.normal(0, 0.01, (30, 6))
+    dist[7, :3] += 0.4  # three points far off
+    dist[9, 0] += 0.4  # one point only: kept (the rule needs two)
+    rejected, exceed, thr, _ = mad_reject(dist, k=3.0, min_points=2)
+    assert rejected[7] and not rejected[9]
+    assert rejected.sum() <= 2
+    assert exceed[7, :3].all()
+
+
+def test_augmented_copies_move_points_and_actions_rigidly_and_reproducibly():
+    rng = np.random.default_rng(4)
+    pts, acts = rng.normal(size=(9, 3)), np.c_[rng.normal(size=(20, 6)), np.sign(rng.normal(size=20))]
+    p = AugmentParams(copies=5, point_noise_prob=0.0)
+    P, A, R, t, seeds = augment_episode(pts, acts, "ep0001", p)
+    assert P.shape == (6, 9, 3) and A.shape == (6, 20, 7) and seeds[0] is None
+    d0 = np.linalg.norm(pts[:, None] - acts[None, :, :3], axis=-1)
+    for k in range(1, 6):
+        assert np.allclose(np.linalg.norm(P[k][:, None] - A[k][None, :, :3], axis=-1), d0, atol=1e-5)
+        angle = np.degrees(np.linalg.norm(Rotation.from_matrix(R[k]).as_rotvec()))
+        assert angle <= 30.0 + 1e-6 and np.all(np.abs(t[k]) <= 0.5)
+        assert np.array_equal(A[k][:, 6], acts[:, 6])
+    P2, A2, *_ = augment_episode(pts, acts, "ep0001", p)
+    assert np.array_equal(P, P2) and np.array_equal(A, A2)
+    P0, *_ = augment_episode(pts, acts, "ep0001", AugmentParams(copies=0))
+    assert P0.shape == (1, 9, 3)
+
+
+# ---------------------------------------------------------------- triangulation and the epipolar filter
+def _track(rng, V=50, sigma=0.5, outliers=0.3, camera=FISHEYE, baseline=0.25):
+    X = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.05, 0.1), rng.uniform(0.4, 0.7)])
+    T = np.stack([se3.look_at(np.array([-baseline / 2 + baseline * i / (V - 1), rng.normal(0, 0.04 * baseline), 0.0]),
+                              X + rng.normal(0, 0.03, 3), up=np.array([0, -1.0, 0])) for i in range(V)])
+    T = se3.inv(T[0])[None] @ T
+    uv, ok = camera.project(se3.apply(se3.inv(T), np.repeat(X[None, None], V, 0))[:, 0])
+    assert ok.all()
+    obs = uv + rng.normal(0, sigma, uv.shape)
+    bad = rng.random(V) < outliers
+    obs[bad] += rng.choice([-1, 1], (bad.sum(), 2)) * rng.uniform(15, 60, (bad.sum(), 2))
+    return X, T, obs, bad
+
+
+@pytest.mark.parametrize("camera", [FISHEYE, pinhole(400, 400, 255.5, 255.5, 512, 512)], ids=["fisheye", "pinhole"])
+def test_triangulation_recovers_known_points_despite_gross_outliers(camera):
+    rng = np.random.default_rng(5)
+    errs, lin = [], []
+    for _ in range(20):
+        X, T, obs, bad = _track(rng, camera=camera)
+        r = triangulate_track(obs, T, camera)
+        assert r.ok, r.reason
+        errs.append(np.linalg.norm(r.point_cam0 - X))
+        lin.append(np.linalg.norm(triangulate_linear(obs[None], T, camera)[0] - X))
+        assert (r.inliers & bad).sum() == 0  # no gross outlier accepted
+        assert r.inliers[~bad].mean() > 0.9
+        assert r.reproj_error_px < 1.5 and r.covariance.shape == (3, 3)
+    assert np.median(errs) < 0.004  # metres
+    assert np.median(lin) > 5 * np.median(errs)  # the plain linear method is wrecked by the outliers
+
+
+def test_triangulation_flags_too_little_motion_and_is_reproducible():
+    rng = np.random.default_rng(6)
+    X, T, obs, _ = _track(rng, baseline=0.004, outliers=0.0)
+    r = triangulate_track(obs, T, FISHEYE)
+    assert not r.ok and "too little motion" in r.reason and np.isnan(r.point_cam0).all()
+    X, T, obs, _ = _track(rng)
+    a, b = triangulate_track(obs, T, FISHEYE), triangulate_track(obs, T, FISHEYE)
+    assert np.array_equal(a.point_cam0, b.point_cam0) and np.array_equal(a.inliers, b.inliers)
+    shifted = triangulate_track(obs, T, FISHEYE, TriangulateParams(depth_bias=0.05))
+    assert abs(np.linalg.norm(shifted.point_cam0) - np.linalg.norm(a.point_cam0) - 0.05) < 1e-9
+
+
+def test_epipolar_filter_removes_planted_outliers():
+    rng = np.random.default_rng(7)
+    removed, kept = [], []
+    for _ in range(10):
+        X, T, obs, bad = _track(rng, outliers=0.3)
+        keep, _ = filter_track(obs, np.ones(len(obs), bool), T, FISHEYE, EpipolarParams())
+        removed.append((~keep[bad]).mean())
+        kept.append(keep[~bad].mean())
+    assert np.mean(removed) > 0.9 and np.mean(kept) > 0.9
+
+
+# ---------------------------------------------------------------- correspondence and tracking on images
+def _labels(task="bread") -> Labels:
+    return Labels.load(REPO / "datasets" / task / "labels.json")
+
+
+def test_labels_carry_through_a_known_image_warp():
+    import cv2
+
+    lab = _labels()
+    H = cv2.getRotationMatrix2D((256, 256), 25.0, 1.1)
+    H[:, 2] += [12.0, -7.0]
+    img = cv2.warpAffine(lab.image, H, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    uv, conf, diag = map_labels(lab, img, CorrespondenceParams())
+    truth = np.array([lab.points[n] for n in lab.point_names]) @ H[:, :2].T + H[:, 2]
+    err = np.linalg.norm(uv - truth, axis=1)
+    assert np.median(err) < 0.5 and err.max() < 1.5, (err, diag)
+    assert (conf > 0.5).all()
+
+
+def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
+    import cv2
+
+    lab = _labels()
+    F = 12
+    shifts = np.cumsum(np.tile([[1.3, -0.7]], (F, 1)), 0) - [1.3, -0.7]
+    frames = np.stack([cv2.warpAffine(lab.image, np.float32([[1, 0, s[0]], [0, 1, s[1]]]), (512, 512),
+                                      flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT) for s in shifts])
+    uv0 = np.array([lab.points[n] for n in lab.point_names])
+    occ = np.zeros((F, 512, 512), np.uint8)
+    p0 = np.round(uv0[0] + shifts[5]).astype(int)
+    occ[5, p0[1] - 6:p0[1] + 7, p0[0] - 6:p0[0] + 7] = 255  # point 0 hidden in frame 5
+    uv, vis = lucas_kanade(frames, uv0, occ, TrackingParams())
+    assert not vis[0, 5] and vis[0, 6]  # occluded, then picked up again
+    truth = uv0[:, None] + shifts[None]
+    err = np.linalg.norm(uv - truth, axis=-1)[vis]
+    assert vis.mean() > 0.9 and np.median(err) < 0.1 and err.max() < 0.5

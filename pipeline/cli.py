@@ -170,7 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
         add_record(sub)
     else:
         sub.add_parser("record", help="record simulated demonstrations").set_defaults(func=not_yet("record", "issue 3"))
-    sub.add_parser("train", help="train the point policy").set_defaults(func=not_yet("train", "issue 5"))
+    try:
+        from policies.trainer import add_parser as add_train
+    except ImportError:
+        sub.add_parser("train", help="train the point policy").set_defaults(func=not_yet("train", "issue 5"))
+    else:
+        add_train(sub)
     sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
     return ap
 

@@ -1,0 +1,94 @@
+"""Training samples from the final store ``datasets/<task>/dataset.zarr`` (see stages.report).
+
+A sample at step t of an episode: the episode's object points (N, 3), the history of the last ``h`` actions
+(h, 7) ending at t (the first action repeated before the start), and the target chunk of the next ``l``
+actions (l, 7) after t (the last action repeated past the end). Split by source demonstration: all copies
+of one demonstration are on the same side.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.store import read_store
+
+
+@dataclass
+class Episode:
+    episode_id: str
+    source: str
+    augmented: bool
+    object_points: np.ndarray  # (N, 3) float32
+    actions: np.ndarray  # (T, 7) float32
+
+
+@dataclass
+class Store:
+    task: str
+    content_key: str
+    point_names: list[str]
+    episodes: list[Episode]
+
+
+def load_store(path: Path) -> Store:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no dataset store {path}: build it with `egozero dataset --task <task>`")
+    attrs, arrays, ep_attrs = read_store(path)
+    eps = []
+    for eid in sorted(arrays):
+        a, at = arrays[eid], ep_attrs[eid]
+        if "object_points" not in a or "actions" not in a:
+            raise ValueError(f"{path}: episode {eid} lacks object_points or actions")
+        eps.append(Episode(eid, at.get("source_episode", eid), at.get("augmentation", "none") != "none",
+                           a["object_points"].astype(np.float32), a["actions"].astype(np.float32)))
+    if not eps:
+        raise ValueError(f"{path}: the store holds no episodes")
+    return Store(attrs.get("task", ""), attrs.get("content_key", ""), list(attrs.get("point_names", [])), eps)
+
+
+def split_by_source(episodes: list[Episode], val_fraction: float, seed: int) -> tuple[list[Episode], list[Episode]]:
+    """(train, validation): whole source demonstrations go to validation; validation keeps only their
+    unaugmented copy (what a real scene looks like)."""
+    sources = sorted({e.source for e in episodes})
+    rng = np.random.default_rng(seed)
+    n_val = max(1, int(round(val_fraction * len(sources)))) if len(sources) > 1 else 0
+    val = set(rng.choice(sources, n_val, replace=False).tolist()) if n_val else set()
+    train = [e for e in episodes if e.source not in val]
+    valid = [e for e in episodes if e.source in val and not e.augmented]
+    return train, valid
+
+
+def window(actions: np.ndarray, t: int, history: int, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """(history (h, 7) ending at step t, chunk (l, 7) of steps t+1 .. t+l), clamped at the ends."""
+    T = len(actions)
+    hi = np.clip(np.arange(t - history + 1, t + 1), 0, T - 1)
+    ci = np.clip(np.arange(t + 1, t + 1 + chunk), 0, T - 1)
+    return actions[hi], actions[ci]
+
+
+class Samples:
+    """Every (episode, step) of a list of episodes, as arrays for fast batching."""
+
+    def __init__(self, episodes: list[Episode], history: int, chunk: int):
+        if not episodes:
+            raise ValueError("no episodes to sample from")
+        self.points = np.stack([e.object_points for e in episodes])  # (E, N, 3)
+        idx = [(k, t) for k, e in enumerate(episodes) for t in range(len(e.actions) - 1)]
+        self.ep = np.array([k for k, _ in idx])
+        hist, tgt = zip(*(window(episodes[k].actions, t, history, chunk) for k, t in idx))
+        self.history = np.stack(hist).astype(np.float32)  # (S, h, 7)
+        self.target = np.stack(tgt).astype(np.float32)  # (S, l, 7)
+
+    def __len__(self) -> int:
+        return len(self.ep)
+
+    def batch(self, idx: np.ndarray, rng: np.random.Generator | None = None, noise_m: float = 0.0,
+              noise_prob: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pts = self.points[self.ep[idx]].copy()
+        if rng is not None and noise_m > 0 and noise_prob > 0:  # the online object-point noise
+            m = rng.random(pts.shape[:2]) < noise_prob
+            pts[m] += rng.normal(0, noise_m, (int(m.sum()), 3)).astype(np.float32)
+        return pts, self.history[idx], self.target[idx]

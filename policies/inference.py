@@ -1,0 +1,83 @@
+"""Closed-loop inference: ``act(object_points, history) -> chunk`` and ACT-style temporal aggregation.
+
+At control step t the policy predicts the chunk for steps t+1 .. t+l. The action executed at step s is the
+weighted mean of every prediction made for s by the chunks still covering it, with weight exp(-m i) where
+i = 0 is the oldest prediction (ACT, m = 0.01); the gripper is closed (+1) when the aggregated value is > 0.
+The executed action enters the history.
+"""
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .model import PointPolicy
+
+
+class Policy:
+    """A trained policy on the CPU: ``act`` for one observation."""
+
+    def __init__(self, model: PointPolicy):
+        self.model = model.eval()
+        self.cfg = model.cfg
+
+    @classmethod
+    def load(cls, run_dir: Path) -> "Policy":
+        from .trainer import load_model
+
+        return cls(load_model(Path(run_dir)))
+
+    @torch.no_grad()
+    def act(self, object_points: np.ndarray, history: np.ndarray) -> np.ndarray:
+        """object_points (N, 3), history (h, 7), oldest first -> chunk (l, 7) of the next actions."""
+        p = torch.as_tensor(np.asarray(object_points, np.float32))[None]
+        h = torch.as_tensor(np.asarray(history, np.float32))[None]
+        return self.model(p, h)[0].numpy().astype(np.float64)
+
+
+class TemporalAggregator:
+    """Overlapping chunks -> one action per step."""
+
+    def __init__(self, chunk: int, m: float = 0.01):
+        self.chunk, self.m = chunk, m
+        self.preds: dict[int, list[np.ndarray]] = {}  # step -> predictions, oldest first
+
+    def add(self, step: int, chunk: np.ndarray) -> None:
+        """``chunk`` (l, 7) predicted at ``step`` for steps step+1 .. step+l."""
+        for i, a in enumerate(chunk):
+            self.preds.setdefault(step + 1 + i, []).append(np.asarray(a, float))
+
+    def action(self, step: int) -> np.ndarray:
+        """The aggregated action (7,) for ``step``; gripper as +1 / -1."""
+        ps = self.preds.get(step)
+        if not ps:
+            raise KeyError(f"no prediction covers step {step}")
+        w = np.exp(-self.m * np.arange(len(ps)))
+        a = (w[:, None] * np.stack(ps)).sum(0) / w.sum()
+        a[6] = 1.0 if a[6] > 0 else -1.0
+        for s in [s for s in self.preds if s <= step]:
+            del self.preds[s]  # nothing will ask for the past again
+        return a
+
+
+class Agent:
+    """Runs a policy closed-loop: ``reset`` with the object points and the start pose, then ``step``."""
+
+    def __init__(self, policy: Policy, m: float = 0.01):
+        self.policy, self.m = policy, m
+
+    def reset(self, object_points: np.ndarray, start_action: np.ndarray) -> None:
+        self.points = np.asarray(object_points, float)
+        self.t = 0
+        self.history = deque([np.asarray(start_action, float)] * self.policy.cfg.history, maxlen=self.policy.cfg.history)
+        self.agg = TemporalAggregator(self.policy.cfg.chunk, self.m)
+
+    def step(self) -> np.ndarray:
+        """The action (7,) to execute next (thumb xyz, index xyz, gripper +-1)."""
+        self.agg.add(self.t, self.policy.act(self.points, np.stack(self.history)))
+        self.t += 1
+        a = self.agg.action(self.t)
+        self.history.append(a)
+        return a

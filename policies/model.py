@@ -1,0 +1,70 @@
+"""The point policy: a transformer over object-point tokens and action-history tokens.
+
+Tokens: one per object point (its xyz through a linear map plus a learned embedding of which point it is:
+point identity is what the labels give), one per history step (the 7-vector plus a learned step
+embedding), and one readout token. A non-causal encoder (every input is observed), then a deterministic
+MLP head from the readout token to the chunk of the next ``chunk`` actions (chunk, 7).
+Loss: the Gaussian negative log-likelihood with a fixed sigma, i.e. squared error / (2 sigma^2), weighted
+3/4 on positions and 1/4 on the gripper (the release).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    points: int = 11
+    history: int = 10  # h
+    chunk: int = 10  # l
+    width: int = 128
+    layers: int = 3
+    heads: int = 4
+    dropout: float = 0.1
+    sigma: float = 0.1
+    position_weight: float = 0.75
+    gripper_weight: float = 0.25
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# the release's GPU recipe (facts.md: 4 layers, 2 heads, 512 wide, dropout 0.1, batch 512, 400k steps)
+RELEASE = PolicyConfig(width=512, layers=4, heads=2, dropout=0.1)
+
+
+class PointPolicy(nn.Module):
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.width
+        self.point_in = nn.Linear(3, d)
+        self.point_id = nn.Parameter(torch.randn(cfg.points, d) * 0.02)
+        self.action_in = nn.Linear(7, d)
+        self.step_id = nn.Parameter(torch.randn(cfg.history, d) * 0.02)
+        self.readout = nn.Parameter(torch.randn(1, 1, d) * 0.02)
+        layer = nn.TransformerEncoderLayer(d, cfg.heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True,
+                                           activation="gelu")
+        self.trunk = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d)
+        self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, cfg.chunk * 7))
+
+    def forward(self, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """points (B, N, 3), history (B, h, 7) -> chunk (B, l, 7)."""
+        B = points.shape[0]
+        if points.shape[1] != self.cfg.points or history.shape[1] != self.cfg.history:
+            raise ValueError(f"policy built for {self.cfg.points} points and history {self.cfg.history}, "
+                             f"got {tuple(points.shape)} and {tuple(history.shape)}")
+        tok = torch.cat([self.readout.expand(B, -1, -1), self.point_in(points) + self.point_id,
+                         self.action_in(history) + self.step_id], 1)
+        z = self.norm(self.trunk(tok))[:, 0]
+        return self.head(z).view(B, self.cfg.chunk, 7)
+
+    def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        nll = (pred - target) ** 2 / (2 * self.cfg.sigma ** 2)
+        pos, grip = nll[..., :6].mean(), nll[..., 6].mean()
+        total = self.cfg.position_weight * pos + self.cfg.gripper_weight * grip
+        return total, {"position": float(pos.detach()), "gripper": float(grip.detach())}

@@ -1,0 +1,128 @@
+"""The point policy: fitting a tiny synthetic store, temporal aggregation, history windows, checkpoints."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.store import write_store
+from policies.data import Samples, load_store, split_by_source, window
+from policies.inference import Agent, Policy, TemporalAggregator
+from policies.model import PointPolicy, PolicyConfig
+from policies.trainer import TrainConfig, load_model, train
+
+
+def _synthetic_store(path: Path, n_src: int = 8, copies: int = 2, N: int = 4, T: int = 30) -> None:
+    """Actions that go in a straight line from a start point to the first object point, then close."""
+    rng = np.random.default_rng(0)
+    eps = {}
+    for s in range(n_src):
+        for k in range(copies + 1):
+            pts = rng.uniform(-0.3, 0.3, (N, 3)) + [0, 0, 0.6]
+            start = np.array([0.0, -0.2, 0.4]) + rng.normal(0, 0.02, 3)
+            w = np.linspace(0, 1, T)[:, None]
+            mid = (1 - w) * start + w * pts[0]
+            a = np.c_[mid - [0.02, 0, 0], mid + [0.02, 0, 0], np.where(w[:, 0] > 0.8, 1.0, -1.0)]
+            eid = f"ep{s:03d}" + (f"-a{k}" if k else "")
+            eps[eid] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32)},
+                        {"source_episode": f"ep{s:03d}", "augmentation": "none" if k == 0 else {"seed": k}})
+    write_store(path, eps, {"task": "synthetic", "content_key": "synthetic-v1", "point_names": [f"p{i}" for i in range(N)]})
+
+
+def test_history_and_chunk_windows_are_clamped_at_both_ends():
+    a = np.arange(5, dtype=float)[:, None].repeat(7, 1)
+    h, c = window(a, 0, 3, 2)
+    assert h[:, 0].tolist() == [0, 0, 0] and c[:, 0].tolist() == [1, 2]
+    h, c = window(a, 4, 3, 2)
+    assert h[:, 0].tolist() == [2, 3, 4] and c[:, 0].tolist() == [4, 4]
+    h, c = window(a, 3, 3, 2)
+    assert h[:, 0].tolist() == [1, 2, 3] and c[:, 0].tolist() == [4, 4]
+
+
+def test_split_keeps_every_copy_of_a_demonstration_on_one_side(tmp_path):
+    _synthetic_store(tmp_path / "s.zarr")
+    st = load_store(tmp_path / "s.zarr")
+    tr, va = split_by_source(st.episodes, 0.25, 0)
+    assert {e.source for e in tr}.isdisjoint({e.source for e in va})
+    assert va and all(not e.augmented for e in va) and len(tr) == 6 * 3
+
+
+def test_temporal_aggregation_matches_a_hand_computed_weighted_mean():
+    agg = TemporalAggregator(chunk=3, m=0.01)
+    c0 = np.zeros((3, 7)); c0[:, 0] = [1, 2, 3]; c0[:, 6] = [-1, -1, 1]
+    c1 = np.zeros((3, 7)); c1[:, 0] = [5, 6, 7]; c1[:, 6] = [1, 1, 1]
+    c2 = np.zeros((3, 7)); c2[:, 0] = [9, 10, 11]; c2[:, 6] = [1, 1, 1]
+    agg.add(0, c0)  # predicts steps 1..3
+    agg.add(1, c1)  # 2..4
+    agg.add(2, c2)  # 3..5
+    w = np.exp(-0.01 * np.arange(3))  # i = 0: the oldest prediction
+    a3 = agg.action(3)
+    assert np.isclose(a3[0], (w @ [3, 6, 9]) / w.sum())
+    assert a3[6] == 1.0
+    agg2 = TemporalAggregator(chunk=3)
+    agg2.add(0, c0); agg2.add(1, -c1)
+    a2 = agg2.action(2)  # gripper: (-1 * w0 + -1 * w1) / sum < 0 -> open
+    assert np.isclose(a2[0], (w[:2] @ [2, -5]) / w[:2].sum()) and a2[6] == -1.0
+    with pytest.raises(KeyError):
+        agg2.action(2)  # consumed
+
+
+def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path):
+    _synthetic_store(tmp_path / "s.zarr")
+    pcfg = PolicyConfig(width=48, layers=2, heads=2, dropout=0.0)
+    tcfg = TrainConfig(steps=600, batch=64, lr=1e-3, warmup=20, eval_every=200, checkpoint_every=200, val_fraction=0.125,
+                       point_noise_prob=0.0)
+    run = train(tmp_path / "s.zarr", tmp_path / "runs", pcfg, tcfg, progress=False)
+    log = json.loads((run / "losses.json").read_text())
+    first, last = np.mean(log["train"][:10]), np.mean(log["train"][-20:])
+    assert last < first / 10, (first, last)
+    assert (run / "DONE").exists() and (run / "loss.png").exists()
+    assert train(tmp_path / "s.zarr", tmp_path / "runs", pcfg, tcfg, progress=False) == run  # reused
+    m1, m2 = load_model(run), load_model(run)
+    p, h = torch.randn(3, 4, 3), torch.randn(3, 10, 7)
+    assert torch.equal(m1(p, h), m2(p, h))
+    # an agent runs closed loop: history filled with the start pose, one action per step
+    agent = Agent(Policy(m1))
+    st = load_store(tmp_path / "s.zarr")
+    agent.reset(st.episodes[0].object_points, st.episodes[0].actions[0])
+    acts = np.stack([agent.step() for _ in range(5)])
+    assert acts.shape == (5, 7) and set(np.unique(acts[:, 6])) <= {-1.0, 1.0}
+
+
+def test_interrupted_training_resumes_from_its_checkpoint(tmp_path):
+    _synthetic_store(tmp_path / "s.zarr")
+    pcfg = PolicyConfig(width=32, layers=1, heads=2, dropout=0.0)
+    full = TrainConfig(steps=60, batch=32, checkpoint_every=20, eval_every=20)
+    run_a = train(tmp_path / "s.zarr", tmp_path / "a", pcfg, full, progress=False)
+    # the same run, stopped after its step-40 checkpoint: simulate by training to 40, then restoring the
+    # checkpoint under the full config's folder and finishing
+    import shutil
+    import policies.trainer as T
+
+    part = TrainConfig(steps=60, batch=32, checkpoint_every=20, eval_every=20)
+    orig = T.TrainConfig
+    key_dir = run_a.name
+    calls = {"n": 0}
+    real_step = torch.optim.AdamW.step
+
+    def stop_after_40(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] > 41:
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    torch.optim.AdamW.step = stop_after_40
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train(tmp_path / "s.zarr", tmp_path / "b", pcfg, part, progress=False)
+    finally:
+        torch.optim.AdamW.step = real_step
+    assert (tmp_path / "b" / key_dir / "checkpoint.pt").exists() and not (tmp_path / "b" / key_dir / "DONE").exists()
+    run_b = train(tmp_path / "s.zarr", tmp_path / "b", pcfg, part, progress=False)
+    wa = torch.load(run_a / "weights.pt", weights_only=True)
+    wb = torch.load(run_b / "weights.pt", weights_only=True)
+    assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+    assert orig is T.TrainConfig

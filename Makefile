@@ -7,6 +7,7 @@ WORKERS ?=
 SCHEDULER ?= local
 RECORDINGS ?=
 ARGS    ?=
+TRAIN_ARGS ?=
 export MUJOCO_GL ?= egl
 
 EP_ARG  := $(if $(EPISODES),--episodes $(EPISODES),)
@@ -39,8 +40,10 @@ stage: .venv/.installed
 	@test -n "$(STAGE)" || (echo "usage: make stage STAGE=<name> TASK=<task>"; exit 2)
 	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) --force $(STAGE) --only $(STAGE) $(ARGS)
 
+# The store first (a no-op when it is up to date), then the policy (reused when already trained).
 train: .venv/.installed
-	$(EGO) train --task $(TASK) $(ARGS)
+	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) --quiet
+	$(EGO) train --task $(TASK) $(TRAIN_ARGS)
 
 eval: .venv/.installed
 	$(EGO) eval --task $(TASK) $(ARGS)

@@ -86,6 +86,10 @@ def cmd_dataset(args: argparse.Namespace) -> int:
                 print(f"    {len(es):4d} x {r}  ({', '.join(es[:4])}{' ...' if len(es) > 4 else ''})")
         return 0
     print(summary(m))
+    report = Path(cfg.dataset_dir) / "report" / "summary.md"
+    if m.get("published") and report.exists():
+        print()
+        print(report.read_text().rstrip())
     if m["failed"]:
         print(f"{len(m['failed'])} (stage, episode) failed; details in {cfg.dataset_dir}/runs/", file=sys.stderr)
         return 1

@@ -20,8 +20,8 @@ class PolicyConfig:
     points: int = 11
     history: int = 10  # h
     chunk: int = 10  # l
-    width: int = 128
-    layers: int = 3
+    width: int = 96  # sized for a 2-core CPU (the release's recipe: RELEASE below)
+    layers: int = 2
     heads: int = 4
     dropout: float = 0.1
     sigma: float = 0.1

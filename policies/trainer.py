@@ -27,8 +27,8 @@ from .model import RELEASE, PointPolicy, PolicyConfig
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = 3000
-    batch: int = 256
-    lr: float = 3e-4
+    batch: int = 128
+    lr: float = 5e-4
     weight_decay: float = 1e-4  # the release
     warmup: int = 100
     seed: int = 0

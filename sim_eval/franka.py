@@ -1,0 +1,100 @@
+"""A mesh-free Franka Panda in MJCF, written from its published kinematics (facts.md section 5).
+
+Modified DH (Craig) parameters a / d / alpha per joint; each link frame is RotX(alpha) TransX(a) RotZ(q)
+TransZ(d) from the previous one, so in MJCF body i sits at (a, -sin(alpha) d, cos(alpha) d) rotated by
+RotX(alpha), with its hinge about its local z. The hand is at the flange (d = 0.107 past joint 7), turned
+-45 deg about z; two sliding fingers (0 - 0.04 m each) with friction pads; the TCP site between the pads,
+0.1034 m past the flange. Position actuators with the gains that work in MuJoCo.
+
+    xml = panda_xml()        # the robot alone, base at the world origin
+    body = panda_body(...)   # the <body> element text, to place in a scene
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# a, d, alpha (metres, radians) of joints 1..7 (modified DH)
+DH = [(0.0, 0.333, 0.0), (0.0, 0.0, -np.pi / 2), (0.0, 0.316, np.pi / 2), (0.0825, 0.0, np.pi / 2),
+      (-0.0825, 0.384, -np.pi / 2), (0.0, 0.0, np.pi / 2), (0.088, 0.0, np.pi / 2)]
+FLANGE_D = 0.107
+TCP_OFFSET = 0.1034  # fingertip pads past the flange
+JOINT_LIMITS = [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
+                (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
+VELOCITY_LIMITS = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
+TORQUE_LIMITS = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
+KP = [4500, 4500, 3500, 3500, 2000, 2000, 2000]
+HOME = [0.0, 0.0, 0.0, -1.5708, 0.0, 1.5708, -0.7853]
+FINGER_MAX = 0.04
+JOINTS = [f"joint{i}" for i in range(1, 8)]
+
+
+def _quat_x(alpha: float) -> str:
+    return f"{np.cos(alpha / 2):.9f} {np.sin(alpha / 2):.9f} 0 0"
+
+
+def panda_body(name: str = "panda", pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> str:
+    """The robot's kinematic tree as MJCF text (bodies, joints, geoms, sites)."""
+    radii = [0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045]
+    out = [f'<body name="{name}_base" pos="{pos[0]} {pos[1]} {pos[2]}" euler="0 0 {yaw}">',
+           '<geom type="cylinder" size="0.07 0.05" pos="0 0 0.05" rgba="0.9 0.9 0.92 1" mass="4"/>']
+    close = 1
+    for i, (a, d, alpha) in enumerate(DH, start=1):
+        bpos = (a, -np.sin(alpha) * d, np.cos(alpha) * d)
+        lo, hi = JOINT_LIMITS[i - 1]
+        r = radii[i - 1]
+        out.append(f'<body name="link{i}" pos="{bpos[0]:.9f} {bpos[1]:.9f} {bpos[2]:.9f}" quat="{_quat_x(alpha)}">')
+        out.append(f'<joint name="joint{i}" type="hinge" axis="0 0 1" range="{lo} {hi}" damping="1" armature="0.1"/>')
+        out.append(f'<geom type="capsule" size="{r} 0.04" rgba="0.92 0.92 0.95 1" mass="{2.0 if i < 5 else 1.0}"/>')
+        close += 1
+    # flange and hand
+    out.append(f'<body name="hand" pos="0 0 {FLANGE_D}" euler="0 0 {-np.pi / 4:.9f}">')
+    out.append('<geom type="box" size="0.02 0.1 0.03" pos="0 0 0.03" rgba="0.95 0.95 0.95 1" mass="0.7"/>')
+    out.append(f'<site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0 0 1"/>')
+    for side, sgn in (("left", 1), ("right", -1)):
+        out.append(f'<body name="{side}_finger" pos="0 0 0.0584">')
+        out.append(f'<joint name="{side}_finger_joint" type="slide" axis="0 {sgn} 0" range="0 {FINGER_MAX}" damping="10"/>')
+        out.append(f'<geom type="box" size="0.01 0.006 0.022" pos="0 {sgn * 0.008} 0.022" rgba="0.2 0.2 0.2 1" mass="0.05"/>')
+        # friction pad at the fingertip, facing the other finger
+        out.append(f'<geom name="{side}_pad" type="box" size="0.009 0.002 0.01" pos="0 {sgn * 0.0015} 0.035" '
+                   'rgba="0.1 0.1 0.1 1" friction="2 0.05 0.001" condim="4" solref="0.005 1" mass="0.01"/>')
+        out.append("</body>")
+    out.append("</body>")
+    out.extend(["</body>"] * close)
+    return "\n".join(out)
+
+
+def panda_actuators() -> str:
+    acts = [f'<position name="act{i}" joint="joint{i}" kp="{kp}" kv="{kp / 10}" ctrlrange="{lo} {hi}" '
+            f'forcerange="{-t} {t}"/>'
+            for i, (kp, (lo, hi), t) in enumerate(zip(KP, JOINT_LIMITS, TORQUE_LIMITS), start=1)]
+    acts.append(f'<position name="act_left_finger" joint="left_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
+    acts.append(f'<position name="act_right_finger" joint="right_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
+    return "<actuator>" + "\n".join(acts) + "</actuator>"
+
+
+def panda_xml(extra_world: str = "") -> str:
+    return f"""<mujoco model="panda">
+  <compiler angle="radian"/>
+  <option timestep="0.002" integrator="implicitfast"/>
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1"/>
+    {panda_body()}
+    {extra_world}
+  </worldbody>
+  {panda_actuators()}
+  <keyframe><key name="home" qpos="{' '.join(map(str, HOME))} 0.04 0.04"
+    ctrl="{' '.join(map(str, HOME))} 0.04 0.04"/></keyframe>
+</mujoco>"""
+
+
+def dh_forward(q: np.ndarray) -> np.ndarray:
+    """T_base_tcp (4, 4) from joint angles (7,) by the DH parameters directly (the reference the MJCF is
+    tested against)."""
+    T = np.eye(4)
+    for (a, d, alpha), qi in zip(DH, q):
+        ca, sa, cq, sq = np.cos(alpha), np.sin(alpha), np.cos(qi), np.sin(qi)
+        A = np.array([[cq, -sq, 0, a], [sq * ca, cq * ca, -sa, -sa * d], [sq * sa, cq * sa, ca, ca * d], [0, 0, 0, 1]])
+        T = T @ A
+    c, s = np.cos(-np.pi / 4), np.sin(-np.pi / 4)
+    F = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, FLANGE_D + TCP_OFFSET], [0, 0, 0, 1.0]])
+    return T @ F

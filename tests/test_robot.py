@@ -1,0 +1,74 @@
+"""The simulated Franka: kinematics against its DH parameters, IK, and the ArUco camera calibration."""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline import se3
+from sim_eval.franka import HOME, JOINT_LIMITS, dh_forward, panda_xml
+from sim_eval.ik import PandaIK
+from sim_eval.phone import PhoneParams, calibrate, marker_png, mujoco_camera_xml, tag_geom_xml
+
+
+def _random_q(rng):
+    return np.array([rng.uniform(lo + 0.3, hi - 0.3) for lo, hi in JOINT_LIMITS])
+
+
+def test_mjcf_kinematics_equal_the_dh_parameters():
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(panda_xml())
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = _random_q(rng)
+        d.qpos[:7] = q
+        mujoco.mj_kinematics(m, d)
+        sid = m.site("tcp").id
+        T = dh_forward(q)
+        assert np.abs(d.site_xpos[sid] - T[:3, 3]).max() < 1e-9
+        assert np.abs(d.site_xmat[sid].reshape(3, 3) - T[:3, :3]).max() < 1e-8
+    d.qpos[:7] = HOME
+    mujoco.mj_kinematics(m, d)
+    assert 0.25 < d.site_xpos[m.site("tcp").id][0] < 0.7  # home: the TCP in front of the base
+
+
+def test_ik_reaches_reachable_targets_within_2_mm():
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(panda_xml())
+    ik = PandaIK(m)
+    rng = np.random.default_rng(1)
+    for _ in range(20):  # tabletop targets: the TCP pointing down, any yaw, over the workspace
+        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
+        R = np.array([[np.cos(yaw), np.sin(yaw), 0], [np.sin(yaw), -np.cos(yaw), 0], [0, 0, -1.0]])
+        T = se3.make_T(R, [rng.uniform(0.3, 0.7), rng.uniform(-0.3, 0.3), rng.uniform(0.05, 0.5)])
+        q, err = ik.solve(T, np.array(HOME))
+        assert np.linalg.norm(dh_forward(q)[:3, 3] - T[:3, 3]) < 0.002
+        assert se3.rot_angle_deg(dh_forward(q)[:3, :3].T @ T[:3, :3]) < 1.0
+        assert all(lo - 1e-6 <= v <= hi + 1e-6 for v, (lo, hi) in zip(q, JOINT_LIMITS))
+
+
+def test_aruco_calibration_recovers_the_camera_pose():
+    import mujoco
+
+    p = PhoneParams()
+    tags = {i: se3.make_T(np.eye(3), np.array([x, y, 0.001])) for i, (x, y) in
+            enumerate([(0.35, 0.35), (0.75, 0.35), (0.35, -0.35), (0.75, -0.35)])}
+    assets, geoms, files = "", "", {}
+    for i, T in tags.items():
+        a, g = tag_geom_xml(T, 0.1, name=f"aruco{i}")
+        assets, geoms, files[f"aruco{i}.png"] = assets + a, geoms + g, marker_png(i)
+    for eye in (np.array([1.3, -0.4, 0.7]), np.array([1.1, 0.6, 0.55])):
+        T_robot_cam = se3.look_at(eye, np.array([0.5, 0.0, 0.05]))
+        xml = f"""<mujoco><compiler angle="radian"/><visual><global offwidth="{p.width}" offheight="{p.height}"/></visual>
+          <asset>{assets}</asset><worldbody><light pos="0.5 0 2" dir="0 0 -1"/>
+          <geom type="plane" size="2 2 0.1" rgba="0.5 0.45 0.4 1"/>{geoms}{mujoco_camera_xml(T_robot_cam, p)}</worldbody></mujoco>"""
+        m = mujoco.MjModel.from_xml_string(xml, assets=files)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        with mujoco.Renderer(m, p.height, p.width) as r:
+            r.update_scene(d, camera="phone")
+            img = r.render()
+        est = calibrate(img, p.camera(), tags, 0.1)
+        assert np.linalg.norm(est[:3, 3] - T_robot_cam[:3, 3]) < 0.005
+        assert se3.rot_angle_deg(est[:3, :3].T @ T_robot_cam[:3, :3]) < 1.0

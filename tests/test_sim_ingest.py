@@ -201,7 +201,7 @@ def test_bad_recordings_fail_with_file_and_cause_and_the_batch_goes_on(recs, tmp
     (tmp_path / "datasets/bread").mkdir(parents=True)
     (tmp_path / "datasets/bread/task.toml").write_text('dag = "stages.dag:build"\nsimulated = true\n')
     rc = cli_main(["dataset", "--task", "bread", "--root", str(tmp_path), "--scheduler", "sync", "--quiet",
-                   "--no-record"])
+                   "--no-record", "--only", "ingest"])
     assert rc == 1
     m = json.loads(sorted((tmp_path / "datasets/bread/runs").glob("*.json"))[-1].read_text())
     assert m["stages"]["ingest"]["computed"] == ["good"]

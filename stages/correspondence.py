@@ -14,7 +14,8 @@ The classical backend, which runs here (the paper used Grounding DINO + DIFT):
 A backend is one function ``match(reference, labels, image) -> GroupMatch per group`` (see ``Matcher``);
 another (DIFT, Grounding DINO) plugs in through ``CorrespondenceParams.backend``.
 
-Stage outputs (correspondence): uv0 (N, 2) first-frame pixels, confidence (N,), ordered as
+Stage outputs (correspondence): uv0 (N, 2) first-frame pixels, confidence (N,), object_radius_px (N,) the
+apparent radius of each point's object, ordered as
 ``attrs["point_names"]`` (for prompt-chosen objects, e.g. fruit, the named object first as ``target/...``).
 """
 from __future__ import annotations
@@ -401,14 +402,17 @@ def ordered_names(labels: Labels, prompt: str | None) -> tuple[list[str], list[s
 
 
 def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
-               exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order, plus
-    per-group diagnostics."""
+               exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
+    """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
+    per-group diagnostics, and the apparent radius (N,) of each point's region in pixels."""
     if p.backend not in BACKENDS:
         raise ValueError(f"correspondence.backend must be one of {sorted(BACKENDS)}, got {p.backend!r}")
     matches = BACKENDS[p.backend](labels, image, p, exclude)
+    import cv2
+
     uv = np.full((len(labels.point_names), 2), np.nan)
     conf = np.zeros(len(labels.point_names))
+    radius = np.full(len(labels.point_names), np.nan)
     for g, pts in labels.groups.items():
         m = matches[g]
         if m.W is None:
@@ -416,7 +420,9 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
         idx = [labels.point_names.index(n) for n in pts]
         uv[idx] = apply_homography(m.W, np.array([labels.points[n] for n in pts]))
         conf[idx] = m.confidence
-    return uv, conf, {g: {"how": m.how, "confidence": m.confidence} for g, m in matches.items()}
+        area = abs(cv2.contourArea(apply_homography(m.W, labels.regions[g]).astype(np.float32)))
+        radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
+    return uv, conf, {g: {"how": m.how, "confidence": m.confidence} for g, m in matches.items()}, radius
 
 
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
@@ -436,10 +442,10 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag = map_labels(labels, image, params, exclude)
+    uv, conf, diag, radius = map_labels(labels, image, params, exclude)
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]
-    return Output(arrays={"uv0": uv[idx], "confidence": conf[idx]},
+    return Output(arrays={"uv0": uv[idx], "confidence": conf[idx], "object_radius_px": radius[idx]},
                   attrs={"point_names": dst, "label_names": src, "groups": diag, "labels": path.name},
                   drop=(f"correspondence not found for {weak} (confidence < {params.min_confidence})" if weak else None))

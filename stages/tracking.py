@@ -5,7 +5,7 @@ point tracked from the last frame where it was seen (so that it is picked up aga
 kept only if a backward track returns within ``fb_px`` of where it started. A visibility mask removes points
 covered by the hand: the fused hand's bones, projected into each frame and drawn ``hand_radius_m`` thick.
 
-A backend is one function ``track(frames, uv0, occluded, p) -> (uv (N, F, 2), visible (N, F))``; another
+A backend is one function ``track(frames, uv0, occluded, p, object_radius_px) -> (uv (N, F, 2), visible (N, F))``; another
 (CoTracker3) plugs in through ``TrackingParams.backend``.
 
 Outputs: uv (N, F, 2) pixels (NaN where not visible) · visible (N, F) · frames (F,) episode frame indices,
@@ -67,15 +67,25 @@ def hand_masks(kp_cam0: np.ndarray, valid: np.ndarray, T_cam_cam0: np.ndarray, c
     return masks
 
 
-def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: TrackingParams) -> tuple[np.ndarray, np.ndarray]:
-    """frames (F, H, W, 3) RGB, uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F)."""
+def window_sizes(p: TrackingParams, width: int, N: int, object_radius_px: np.ndarray | None) -> np.ndarray:
+    """(N,) odd LK window per point: ``window_px`` (scaled with the image), no larger than the point's
+    object (a window wider than a small object tracks its silhouette, not a point on it)."""
+    win = np.full(N, int(round(p.window_px * width / 512.0)) | 1)
+    if object_radius_px is not None:
+        r = np.nan_to_num(np.asarray(object_radius_px, float), nan=1e9)
+        win = np.minimum(win, np.maximum(np.round(1.6 * r).astype(int), 7) | 1)
+    return win
+
+
+def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: TrackingParams,
+                 object_radius_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """frames (F, H, W, 3) RGB, uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F).
+    ``object_radius_px`` (N,): the apparent size of each point's object (bounds its window)."""
     import cv2
 
     F, N = len(frames), len(uv0)
-    scale = frames.shape[2] / 512.0
-    win = int(round(p.window_px * scale)) | 1
-    lk = dict(winSize=(win, win), maxLevel=p.levels,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    wins = window_sizes(p, frames.shape[2], N, object_radius_px)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
     gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
     uv = np.full((N, F, 2), np.nan)
     vis = np.zeros((N, F), bool)
@@ -86,8 +96,9 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: T
     H, W = gray[0].shape
     A = None
     for t in range(1, F):
-        for src in np.unique(last[last >= 0]):
-            idx = np.nonzero(last == src)[0]
+        for src, w in {(int(a), int(b)) for a, b in zip(last, wins) if a >= 0}:
+            idx = np.nonzero((last == src) & (wins == w))[0]
+            lk = dict(winSize=(w, w), maxLevel=p.levels, criteria=crit)
             p0 = pos[idx].reshape(-1, 1, 2)
             p1, st, _ = cv2.calcOpticalFlowPyrLK(gray[src], gray[t], p0, None, **lk)
             pb, stb, _ = cv2.calcOpticalFlowPyrLK(gray[t], gray[src], p1, None, **lk)
@@ -105,7 +116,7 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: T
             seen = vis[:, t].copy()
             uv[seen & ~ok0, t] = np.nan
             r, okr, A = refine_to_first(gray[0], gray[t], np.where(ok0[:, None], uv0, 0.0), np.nan_to_num(uv[:, t]),
-                                        seen & ok0, p, A)
+                                        seen & ok0, p, A, wins)
             uv[:, t] = np.where(okr[:, None], r, np.nan)
             vis[:, t] = okr
         for n in np.nonzero(vis[:, t])[0]:
@@ -114,7 +125,8 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: T
 
 
 def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np.ndarray, vis: np.ndarray,
-                    p: TrackingParams, A_prev: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    p: TrackingParams, A_prev: np.ndarray | None = None,
+                    max_patch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine tracked points uv (N, 2) in ``gray`` against patches of the first frame ``gray0`` around uv0
     (N, 2) with an affine ECC (initialised at the tracked point, with the previous frame's linear part
     ``A_prev`` (N, 2, 2)). Chained optical flow drifts; this alignment to the first frame does not.
@@ -122,7 +134,9 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     import cv2
 
     N = len(uv0)
-    half = int(round(p.patch_px * gray0.shape[1] / 512.0)) // 2
+    halves = np.full(N, int(round(p.patch_px * gray0.shape[1] / 512.0)) // 2)
+    if max_patch is not None:
+        halves = np.minimum(halves, np.asarray(max_patch) // 2)
     H, W = gray.shape
     out, ok = uv.copy(), vis.copy()
     A = np.repeat(np.eye(2)[None], N, 0) if A_prev is None else A_prev.copy()
@@ -130,6 +144,7 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     for n in range(N):
         if not vis[n]:
             continue
+        half = int(halves[n])
         x0, y0 = np.round(uv0[n]).astype(int)
         if x0 - half < 0 or y0 - half < 0 or x0 + half >= gray0.shape[1] or y0 + half >= gray0.shape[0]:
             continue  # too close to the border for a full patch: keep the flow estimate
@@ -175,7 +190,8 @@ def tracking(inputs, params: TrackingParams) -> Output:
                        params.hand_margin_px)
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
-    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params)
+    radius = co["object_radius_px"] if "object_radius_px" in co else None
+    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params, radius)
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

@@ -108,7 +108,9 @@ def _cli(root: Path, *args: str) -> float:
 
 
 def dag_throughput(out: Path, episodes: int) -> dict:
-    rec = REPO / "bench_out" / "record" / "recordings" / "bread"
+    rec = REPO / "recordings" / "bread"  # `make dataset TASK=bread` made them; else bench_out/record's
+    if len(list(rec.glob("ep*"))) < episodes:
+        rec = REPO / "bench_out" / "record" / "recordings" / "bread"
     shutil.rmtree(out, ignore_errors=True)
     shutil.copytree(REPO / "datasets/bread", out / "datasets/bread", ignore=shutil.ignore_patterns("dataset.zarr", "runs", "report"))
     if len(list(rec.glob("ep*"))) >= episodes:
@@ -132,9 +134,14 @@ def dag_throughput(out: Path, episodes: int) -> dict:
             "speedup": round(rows[1] / rows[2], 2)}
 
 
-def run(out: Path, episodes: int = 100) -> dict:
+def run(out: Path, episodes: int = 40) -> dict:
     return {"triangulation": triangulation(), "dag": dag_throughput(out, episodes)}
 
 
 if __name__ == "__main__":
-    triangulation()
+    import sys
+
+    if sys.argv[1:] == ["dag"]:
+        dag_throughput(REPO / "bench_out" / "stages", 40)
+    else:
+        triangulation()

@@ -230,6 +230,24 @@ def reference_features(ref_g: np.ndarray, ref_mask: np.ndarray, p: Correspondenc
     return np.concatenate(pts), np.concatenate(descs)
 
 
+def match_homography(pr: np.ndarray, dr: np.ndarray, pt: np.ndarray, dt: np.ndarray,
+                     p: CorrespondenceParams) -> tuple[np.ndarray | None, int]:
+    """Reference features (pr (K, 2), dr (K, 128)) against image features (pt (M, 2) image px, dt (M, 128)):
+    Lowe's ratio test, then a RANSAC homography (reference px -> image px) and its inlier count; None
+    with fewer than ``min_sift_inliers``."""
+    import cv2
+
+    good = [m[0] for m in cv2.BFMatcher(cv2.NORM_L2).knnMatch(dr, dt, k=2)
+            if len(m) == 2 and m[0].distance < p.ratio * m[1].distance]
+    if len(good) < p.min_sift_inliers:
+        return None, len(good)
+    A = np.float32([pr[m.queryIdx] for m in good])
+    B = np.float32([pt[m.trainIdx] for m in good])
+    H, inl = cv2.findHomography(A, B, cv2.RANSAC, p.ransac_px, maxIters=2000, confidence=0.999)
+    n = int(inl.sum()) if inl is not None else 0
+    return (H if n >= p.min_sift_inliers else None), n
+
+
 def _sift_homography(ref_g, ref_mask, img_g, p: CorrespondenceParams, cache: dict,
                      exclude: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
     import cv2
@@ -241,15 +259,7 @@ def _sift_homography(ref_g, ref_mask, img_g, p: CorrespondenceParams, cache: dic
     kt, dt = cache["img"]
     if dr is None or dt is None or len(pr) < 4 or len(kt) < 4:
         return None, 0
-    good = [m[0] for m in cv2.BFMatcher(cv2.NORM_L2).knnMatch(dr, dt, k=2)
-            if len(m) == 2 and m[0].distance < p.ratio * m[1].distance]
-    if len(good) < p.min_sift_inliers:
-        return None, len(good)
-    A = np.float32([pr[m.queryIdx] for m in good])
-    B = np.float32([kt[m.trainIdx].pt for m in good])
-    H, inl = cv2.findHomography(A, B, cv2.RANSAC, p.ransac_px, maxIters=2000, confidence=0.999)
-    n = int(inl.sum()) if inl is not None else 0
-    return (H if n >= p.min_sift_inliers else None), n
+    return match_homography(pr, dr, np.array([k.pt for k in kt]), dt, p)
 
 
 def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, centre: np.ndarray, radius: float,
@@ -272,15 +282,7 @@ def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, cen
     kt, dt = sift.detectAndCompute(crop, mask)
     if dt is None or len(kt) < 4:
         return None, 0
-    good = [m[0] for m in cv2.BFMatcher(cv2.NORM_L2).knnMatch(dr, dt, k=2)
-            if len(m) == 2 and m[0].distance < p.ratio * m[1].distance]
-    if len(good) < p.min_sift_inliers:
-        return None, len(good)
-    A = np.float32([pr[m.queryIdx] for m in good])
-    B = np.float32([np.array(kt[m.trainIdx].pt) / up + [x0, y0] for m in good])
-    Hm, inl = cv2.findHomography(A, B, cv2.RANSAC, p.ransac_px, maxIters=2000, confidence=0.999)
-    n = int(inl.sum()) if inl is not None else 0
-    return (Hm if n >= p.min_sift_inliers else None), n
+    return match_homography(pr, dr, np.array([k.pt for k in kt]) / up + [x0, y0], dt, p)
 
 
 def _plausible(H: np.ndarray, poly: np.ndarray, shape, max_scale: float = 3.0) -> bool:

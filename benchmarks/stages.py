@@ -52,7 +52,6 @@ def triangulation(points: int = 200, views: int = 50, outliers: float = 0.3, sig
         bad = rng.random(views) < outliers
         obs[bad] += rng.choice([-1, 1], (bad.sum(), 2)) * rng.uniform(20, 150, (bad.sum(), 2))
         tracks.append((X, T, obs, bad))
-    res = {}
     # ours
     t0 = time.perf_counter()
     ours = [triangulate_track(obs, T, cam) for X, T, obs, bad in tracks]

@@ -194,14 +194,15 @@ class Runner:
         # what every stage may read besides its inputs: the task and its folder (labels, specs); files a
         # stage's params name (``params.data_files(dataset_dir)``) enter its fingerprint by content
         self.context = {"task": cfg.task, "dataset_dir": str(Path(cfg.dataset_dir).resolve())}
+        task_dir = Path(self.context["dataset_dir"])
         self.info = {}
         for s in self.dag.stages:
             params = make_params(s, cfg.overrides.get(s.name, {}))
             fp = s.fingerprint()
-            if hasattr(params, "data_files"):
-                fp = hash_parts("fingerprint", fp, [(str(f.relative_to(Path(cfg.dataset_dir).resolve()))
-                                                     if f.is_relative_to(Path(cfg.dataset_dir).resolve()) else f.name,
-                                                     file_digest(f)) for f in params.data_files(Path(cfg.dataset_dir).resolve())])
+            if hasattr(params, "data_files"):  # by name within the task folder, never by absolute path
+                files = [(str(f.relative_to(task_dir)) if f.is_relative_to(task_dir) else f.name, file_digest(f))
+                         for f in params.data_files(task_dir)]
+                fp = hash_parts("fingerprint", fp, files)
             self.info[s.name] = StageInfo(s, params, fp)
         self.selected = self.dag.upstream_closure(cfg.only) if cfg.only else set(self.dag.names)
         self.dataset_dir = Path(cfg.dataset_dir)

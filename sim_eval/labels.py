@@ -71,6 +71,7 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     from pipeline.camera import Camera
 
     from .record import RecordParams, record_episode
+    from .tasks import get_task
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "ref"
@@ -93,30 +94,22 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     grouped = sorted(p for g in groups.values() for p in g)
     if grouped != sorted(names):
         raise RuntimeError(f"labels groups for {task} do not cover its points: {sorted(set(names) ^ set(grouped))}")
-    # the region of each group on the reference image (what the matcher compares): the hull of its points,
-    # or, for a lone point, a disc of the object's apparent radius
+    # the region of each group on the reference image (what the matcher compares): a whole object's
+    # silhouette, or the hull of a part's points (three or more)
     lut = dict(zip(names, uv))
     regions = {}
     poses = {k: np.array(v) for k, v in meta["demos"][0]["object_poses_t0"].items()}
-    from .tasks import get_task as _get
-
-    spec_names = {o.name for o in _get(task).objects}
+    spec = get_task(task)
+    spec_names = {o.name for o in spec.objects}
     for g, pts in groups.items():
-        P = np.array([lut[p] for p in pts])
-        if g in spec_names:  # a whole object: its silhouette
-            sil = silhouette_world(_get(task).spec(g), poses[g])
+        if g in spec_names:
+            sil = silhouette_world(spec.spec(g), poses[g])
             q, ok = cam.project(se3.apply(se3.inv(gt["T_world_cam"][0]), sil[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif len(pts) >= 3:
-            hull = cv2.convexHull(P.astype(np.float32))[:, 0]
+            hull = cv2.convexHull(np.array([lut[p] for p in pts]).astype(np.float32))[:, 0]
         else:
-            obj = pts[0].split("/")[0]
-            from .tasks import get_task
-
-            depth = float(pts_cam[names.index(pts[0])][2])
-            r = 0.8 * cam.params[0] * get_task(task).spec(obj).radius / depth
-            a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-            hull = P.mean(0) + r * np.stack([np.cos(a), np.sin(a)], 1)
+            raise RuntimeError(f"labels group {g!r} of {task}: a part needs >= 3 points, or name a whole object")
         regions[g] = [[round(float(u), 2), round(float(v), 2)] for u, v in hull]
     out_dir.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out_dir / "reference.png"), img)

@@ -248,18 +248,10 @@ def match_homography(pr: np.ndarray, dr: np.ndarray, pt: np.ndarray, dt: np.ndar
     return (H if n >= p.min_sift_inliers else None), n
 
 
-def _sift_homography(ref_g, ref_mask, img_g, p: CorrespondenceParams, cache: dict,
-                     exclude: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
-    import cv2
-
-    sift = cache.setdefault("sift", cv2.SIFT_create(contrastThreshold=0.02))
-    if "img" not in cache:
-        cache["img"] = sift.detectAndCompute(img_g, None if exclude is None else (exclude == 0).astype(np.uint8) * 255)
-    pr, dr = reference_features(ref_g, ref_mask, p, sift)
-    kt, dt = cache["img"]
-    if dr is None or dt is None or len(pr) < 4 or len(kt) < 4:
-        return None, 0
-    return match_homography(pr, dr, np.array([k.pt for k in kt]), dt, p)
+def image_features(img_g: np.ndarray, sift, exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """SIFT keypoints (M, 2) and descriptors of the whole image, the excluded pixels left out."""
+    kt, dt = sift.detectAndCompute(img_g, None if exclude is None else (exclude == 0).astype(np.uint8) * 255)
+    return np.array([k.pt for k in kt]).reshape(-1, 2), dt
 
 
 def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, centre: np.ndarray, radius: float,
@@ -321,11 +313,15 @@ def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     cv2.setRNGSeed(0)  # RANSAC inside OpenCV: reproducible
     ref, img_g = labels.image, _gray(image)
     ref_g = _gray(ref)
-    out, cache = {}, {}
+    sift = cv2.SIFT_create(contrastThreshold=0.02)
+    pt, dt = image_features(img_g, sift, exclude)  # once per image
+    out = {}
     for g in labels.groups:
         poly = labels.regions[g]
         full_mask = _region_mask(poly, ref.shape)
-        H, n_inl = _sift_homography(ref_g, full_mask, img_g, p, cache, exclude)
+        pr, dr = reference_features(ref_g, full_mask, p, sift)  # once per group
+        H, n_inl = (None, 0) if dr is None or dt is None or len(pr) < 4 or len(pt) < 4 else \
+            match_homography(pr, dr, pt, dt, p)
         x0, y0, x1, y1 = _crop(poly, ref.shape)
         tmpl_g = ref_g[y0:y1 + 1, x0:x1 + 1]
         tmask = full_mask[y0:y1 + 1, x0:x1 + 1]
@@ -342,18 +338,17 @@ def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
                                     half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
                                     rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
             S = np.diag([2.0, 2.0, 1.0])
-            cands += [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
+            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
+            cands += grounded
             how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
             centres: list[np.ndarray] = []
             radius = p.window_factor * float(np.max(np.linalg.norm(poly - poly.mean(0), axis=1))) + 10
-            for _, Wt in found[:p.candidates]:  # features again, only near where the object may be
-                Wg = S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))
+            for _, Wg in grounded:  # features again, only near where the object may be
                 c = apply_homography(Wg, poly.mean(0)[None])[0]
                 if any(np.linalg.norm(c - q) < radius for q in centres) or len(centres) >= p.windows:
                     continue
                 centres.append(c)
-                pr, dr = cache.setdefault(("ref", g), reference_features(ref_g, full_mask, p, cache["sift"]))
-                Hl, nl = local_sift_homography(pr, dr, img_g, c, radius, p, cache["sift"], exclude)
+                Hl, nl = local_sift_homography(pr, dr, img_g, c, radius, p, sift, exclude)
                 if Hl is not None and _plausible(Hl, poly, ref.shape):
                     cands.append((min(1.0, nl / 20.0), Hl))
                     how += f"+local sift({nl})"

@@ -114,8 +114,9 @@ def hand_in_cam(kp_model_cam: np.ndarray, lm_cam_aria: np.ndarray, source: str) 
     MPS (``fused``) or MPS's own landmarks (``mps_landmarks``)."""
     if source == "mps_landmarks":
         return aria_to_openpose(lm_cam_aria)
-    T_cam_palm = kabsch(openpose_to_aria(kp_model_cam), lm_cam_aria) @ palm_frame(kp_model_cam)
-    return se3.apply(T_cam_palm @ se3.inv(palm_frame(kp_model_cam)), kp_model_cam)
+    # Aria's palm frame is T_cam_palm = K @ palm_frame(model) with K the Kabsch fit, so the fusion formula's
+    # T_cam_palm @ inv(palm_frame(model)) is K itself
+    return se3.apply(kabsch(openpose_to_aria(kp_model_cam), lm_cam_aria), kp_model_cam)
 
 
 @stage("hand_fusion", upstream=("ingest",), params=HandFusionParams)
@@ -129,7 +130,6 @@ def hand_fusion(inputs, params: HandFusionParams) -> Output:
     kp_model = ing["hand_kp_cam"].astype(float)
     if params.source == "fused":
         valid &= ing["hand_valid"].astype(bool)
-        kp_model = np.where(valid[:, None, None], kp_model, lm_cam[:, :21])  # placeholder where invalid
     if valid.sum() < 2:
         raise ValueError(f"episode {inputs.episode_id}: the hand is valid in {int(valid.sum())} frames, need >= 2")
     kp_cam = np.where(valid[:, None, None], hand_in_cam(kp_model, lm_cam, params.source), 0.0)

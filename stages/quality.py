@@ -90,7 +90,6 @@ def quality(inputs, params: QualityParams) -> Output:
             "success": bool(demo.get("success", True)),
         })
         arrays = {"correspondence_error_px": corr, "triangulation_error_mm": 1e3 * tri_err,
-                  "tracking_error_px": np.nanmedian(np.where(np.isfinite(tr_err), tr_err, np.nan), axis=1)
-                  if np.isfinite(tr_err).any() else np.full(len(names), np.nan),
+                  "tracking_error_px": np.array([np.nan if (m := _med(row)) is None else m for row in tr_err]),
                   "object_points_true": kp_cam0, "uv0_true": uv_true0}
     return Output(arrays=arrays, attrs={"figures": figures, "ground_truth": found is not None})

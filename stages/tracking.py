@@ -113,10 +113,8 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: T
                 if good[k]:
                     uv[n, t], vis[n, t] = q[k], True
         if p.refine:
-            seen = vis[:, t].copy()
-            uv[seen & ~ok0, t] = np.nan
             r, okr, A = refine_to_first(gray[0], gray[t], np.where(ok0[:, None], uv0, 0.0), np.nan_to_num(uv[:, t]),
-                                        seen & ok0, p, A, wins)
+                                        vis[:, t].copy(), p, A, wins)
             uv[:, t] = np.where(okr[:, None], r, np.nan)
             vis[:, t] = okr
         for n in np.nonzero(vis[:, t])[0]:
@@ -190,8 +188,7 @@ def tracking(inputs, params: TrackingParams) -> Output:
                        params.hand_margin_px)
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
-    radius = co["object_radius_px"] if "object_radius_px" in co else None
-    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params, radius)
+    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params, co["object_radius_px"])
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

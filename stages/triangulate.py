@@ -185,8 +185,8 @@ def triangulate_track(uv: np.ndarray, T_world_cam: np.ndarray, camera: Camera,
 
 
 def triangulate_linear(uv: np.ndarray, T_world_cam: np.ndarray, camera: Camera) -> np.ndarray:
-    """Baseline: midpoint-free linear (DLT on unit rays) triangulation, no robustness. uv (N, T, 2) ->
-    (N, 3) first camera frame; vectorised over points."""
+    """Baseline: the linear least-squares intersection of every view's ray (the multi-view midpoint),
+    no robustness. uv (N, T, 2) -> (N, 3) first camera frame; vectorised over points."""
     uv = np.asarray(uv, float)
     T_cam0_cam = se3.inv(T_world_cam[0])[None] @ T_world_cam
     rays = camera.unproject(uv)  # (N, T, 3) camera frames

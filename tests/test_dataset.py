@@ -66,3 +66,23 @@ def test_depth_bias_recomputes_triangulate_and_what_follows_only(project):
     assert computed == {"triangulate", "episode", "outliers", "augment", "quality"}, computed
     for n in ("ingest", "hand_fusion", "actions", "correspondence", "tracking", "epipolar_filter"):
         assert len(m["stages"][n]["cached"]) >= N - 1 and not m["stages"][n]["computed"]
+
+
+def test_editing_the_labels_invalidates_correspondence_and_nothing_before_it(tmp_path):
+    from pipeline.runner import RunConfig, Runner
+
+    task_dir = tmp_path / "datasets" / "bread"
+    shutil.copytree(REPO / "datasets" / "bread", task_dir, ignore=shutil.ignore_patterns("dataset.zarr", "runs", "report"))
+
+    def fingerprints():
+        cfg = RunConfig(task="bread", dag_ref="stages.dag:build", recordings=str(tmp_path / "recordings"),
+                        cache_root=str(tmp_path / "cache"), dataset_dir=str(task_dir))
+        return {n: i.fingerprint for n, i in Runner(cfg).info.items()}
+
+    before = fingerprints()
+    labels = json.loads((task_dir / "labels.json").read_text())
+    labels["points"]["plate/centre"][0] += 1.0
+    (task_dir / "labels.json").write_text(json.dumps(labels))
+    after = fingerprints()
+    assert after["correspondence"] != before["correspondence"]
+    assert after["ingest"] == before["ingest"] and after["hand_fusion"] == before["hand_fusion"]

@@ -92,37 +92,28 @@ def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path):
     assert acts.shape == (5, 7) and set(np.unique(acts[:, 6])) <= {-1.0, 1.0}
 
 
-def test_interrupted_training_resumes_from_its_checkpoint(tmp_path):
+def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     _synthetic_store(tmp_path / "s.zarr")
     pcfg = PolicyConfig(width=32, layers=1, heads=2, dropout=0.0)
-    full = TrainConfig(steps=60, batch=32, checkpoint_every=20, eval_every=20)
-    run_a = train(tmp_path / "s.zarr", tmp_path / "a", pcfg, full, progress=False)
-    # the same run, stopped after its step-40 checkpoint: simulate by training to 40, then restoring the
-    # checkpoint under the full config's folder and finishing
-    import shutil
-    import policies.trainer as T
-
-    part = TrainConfig(steps=60, batch=32, checkpoint_every=20, eval_every=20)
-    orig = T.TrainConfig
-    key_dir = run_a.name
-    calls = {"n": 0}
+    tcfg = TrainConfig(steps=60, batch=32, checkpoint_every=20, eval_every=20)
+    run_a = train(tmp_path / "s.zarr", tmp_path / "a", pcfg, tcfg, progress=False)  # uninterrupted
+    # the same training, killed after its step-40 checkpoint, then started again
     real_step = torch.optim.AdamW.step
+    calls = {"n": 0}
 
-    def stop_after_40(self, *a, **k):
+    def stop_after_41_steps(self, *a, **k):
         calls["n"] += 1
         if calls["n"] > 41:
             raise KeyboardInterrupt
         return real_step(self, *a, **k)
 
-    torch.optim.AdamW.step = stop_after_40
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            train(tmp_path / "s.zarr", tmp_path / "b", pcfg, part, progress=False)
-    finally:
-        torch.optim.AdamW.step = real_step
-    assert (tmp_path / "b" / key_dir / "checkpoint.pt").exists() and not (tmp_path / "b" / key_dir / "DONE").exists()
-    run_b = train(tmp_path / "s.zarr", tmp_path / "b", pcfg, part, progress=False)
+    monkeypatch.setattr(torch.optim.AdamW, "step", stop_after_41_steps)
+    with pytest.raises(KeyboardInterrupt):
+        train(tmp_path / "s.zarr", tmp_path / "b", pcfg, tcfg, progress=False)
+    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    run_dir = tmp_path / "b" / run_a.name
+    assert (run_dir / "checkpoint.pt").exists() and not (run_dir / "DONE").exists()
+    run_b = train(tmp_path / "s.zarr", tmp_path / "b", pcfg, tcfg, progress=False)
     wa = torch.load(run_a / "weights.pt", weights_only=True)
     wb = torch.load(run_b / "weights.pt", weights_only=True)
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
-    assert orig is T.TrainConfig

@@ -12,6 +12,8 @@ from pipeline.se3 import look_at, make_T
 from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
 from .tasks import Keyframe, Layout, Task, door_T, handle_world
 
+REST_POS = (-0.08, -0.10, 0.28)  # world, z above the table top: the mean start of every demonstration
+REST_YAW, REST_PITCH = 0.25, 0.3
 R_BASE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # palm axes in world: fingers +x, palm down
 
 
@@ -42,8 +44,9 @@ class Demonstrator:
         self.pinch = pinch_midpoint_palm(self.shape)
         kfs = task.keyframes(task, layout, rng)
         h = layout.table_height
-        rest = Keyframe(0.0, (-0.42 + rng.normal(0, 0.03), -0.32 + rng.normal(0, 0.05), h - 0.12), kfs[0].yaw - 0.6,
-                        0.2, 0.0)
+        # the hand starts raised above the near middle of the workspace, open: where the robot starts
+        rest = Keyframe(0.0, tuple(np.add(REST_POS, (rng.normal(0, 0.03), rng.normal(0, 0.04), h + rng.normal(0, 0.02)))),
+                        REST_YAW + rng.normal(0, 0.15), REST_PITCH, 0.0)
         self.keyframes = [Keyframe(start_delay, rest.pos, rest.yaw, rest.pitch, 0.0)] + kfs
         self.times = np.concatenate([[0.0], np.cumsum([k.duration for k in self.keyframes])])
         self.rest = rest

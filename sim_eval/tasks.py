@@ -117,14 +117,15 @@ class Task:
 
 
 # ---------------------------------------------------------------------------------------------- bread
+# a 10 x 7 cm slice: a parallel gripper (8 cm opening) closes across its width, as a person pinches it
 BREAD = ObjectSpec(
     "bread", "a slice of bread",
-    (Geom("box", (0.05, 0.05, 0.008), (0, 0, 0.008), texture="bread"),
-     # the raised crust along one edge, as on a real slice: the slice has no rotational symmetry
-     Geom("box", (0.05, 0.011, 0.0025), (0.0, 0.039, 0.0185), rgba=(0.42, 0.24, 0.09, 1.0))),
-    {"corner_fl": (-0.05, -0.05, 0.016), "corner_fr": (-0.05, 0.05, 0.016), "corner_bl": (0.05, -0.05, 0.016),
-     "corner_br": (0.05, 0.05, 0.016), "centre": (0.0, 0.0, 0.016), "edge_f": (-0.05, 0.0, 0.016)},
-    radius=0.072,
+    (Geom("box", (0.05, 0.035, 0.008), (0, 0, 0.008), texture="bread"),
+     # the raised crust along one long edge, as on a real slice: the slice has no rotational symmetry
+     Geom("box", (0.05, 0.0065, 0.0025), (0.0, 0.0285, 0.0185), rgba=(0.42, 0.24, 0.09, 1.0))),
+    {"corner_fl": (-0.05, -0.035, 0.016), "corner_fr": (-0.05, 0.035, 0.016), "corner_bl": (0.05, -0.035, 0.016),
+     "corner_br": (0.05, 0.035, 0.016), "centre": (0.0, 0.0, 0.016), "edge_f": (-0.05, 0.0, 0.016)},
+    radius=0.065,
 )
 PLATE = ObjectSpec(
     "plate", "a plate",
@@ -147,8 +148,22 @@ def _approach_yaw(target_xy, rng) -> float:
     return float(np.arctan2(d[1], d[0]) + rng.normal(0, 0.2))
 
 
-def _pick_place_keyframes(pick: np.ndarray, place: np.ndarray, obj: str, rng, lift=0.12, grasp_h=0.0):
+def aligned_yaw(object_yaw: float, natural_yaw: float) -> float:
+    """The finger direction along an object's long (x) axis, of the two, the one nearer the natural approach:
+    the pinch then closes across the object's narrow (y) axis."""
+    k = np.round((natural_yaw - object_yaw) / np.pi)
+    return float(object_yaw + k * np.pi)
+
+
+def _yaw_of(T: np.ndarray) -> float:
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def _pick_place_keyframes(pick: np.ndarray, place: np.ndarray, obj: str, rng, lift=0.12, grasp_h=0.0,
+                          object_yaw: float | None = None):
     yaw = _approach_yaw(pick[:2], rng)
+    if object_yaw is not None:
+        yaw = aligned_yaw(object_yaw, yaw) + rng.normal(0, 0.05)
     yaw2 = yaw + rng.normal(0, 0.25)
     pitch = rng.uniform(0.5, 0.9)
     sp = rng.uniform(0.8, 1.3)  # speed of this person
@@ -168,12 +183,13 @@ def _pick_place_keyframes(pick: np.ndarray, place: np.ndarray, obj: str, rng, li
 def _bread_keyframes(task, layout: Layout, rng):
     Tb, Tp = layout.poses["bread"], layout.poses["plate"]
     # pinch the slice at a point on its top surface (grasp point varies per person)
-    local = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.016])
+    # along the slice's length anywhere, across its width at the middle: thumb on one long edge, index on the other
+    local = np.array([rng.uniform(-0.025, 0.025), rng.normal(0, 0.003), 0.016])
     pick = Tb[:3, :3] @ local + Tb[:3, 3]
     offset = pick - Tb[:3, 3]
     place = Tp[:3, 3] + [rng.normal(0, 0.015), rng.normal(0, 0.015), 0.011] + [offset[0], offset[1], 0.0]
     place[2] = Tp[2, 3] + 0.010 + 0.016
-    return _pick_place_keyframes(pick, place, "bread", rng)
+    return _pick_place_keyframes(pick, place, "bread", rng, object_yaw=_yaw_of(Tb))
 
 
 def _bread_success(task, layout, poses, door_angle):
@@ -287,7 +303,9 @@ def _fruit_keyframes(task, layout, rng):
     pick = T[:3, 3] + [0, 0, spec.geoms[0].size[2] + 0.005]  # the fruit's middle (ellipsoid centre)
     bowl = layout.poses["bowl"][:3, 3]
     place = bowl + [rng.normal(0, 0.02), rng.normal(0, 0.02), 0.01 + (pick[2] - T[2, 3])]
-    return _pick_place_keyframes(pick, place, layout.target, rng, lift=0.15)
+    # the lemon is pinched across its narrow axis; the round fruits any way
+    oyaw = _yaw_of(T) if layout.target == "lemon" else None
+    return _pick_place_keyframes(pick, place, layout.target, rng, lift=0.15, object_yaw=oyaw)
 
 
 def _fruit_success(task, layout, poses, door_angle):

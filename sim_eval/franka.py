@@ -4,7 +4,8 @@ Modified DH (Craig) parameters a / d / alpha per joint; each link frame is RotX(
 TransZ(d) from the previous one, so in MJCF body i sits at (a, -sin(alpha) d, cos(alpha) d) rotated by
 RotX(alpha), with its hinge about its local z. The hand is at the flange (d = 0.107 past joint 7), turned
 -45 deg about z; two sliding fingers (0 - 0.04 m each) with friction pads; the TCP site between the pads,
-0.1034 m past the flange. Position actuators with the gains that work in MuJoCo.
+0.1034 m past the flange (the pads' tips). Robot geoms have contype 2 / conaffinity 1: they touch the world and
+the objects, never each other (the capsule links would otherwise collide at the elbow and wrist). Position actuators with the gains that work in MuJoCo.
 
     xml = panda_xml()        # the robot alone, base at the world origin
     body = panda_body(...)   # the <body> element text, to place in a scene
@@ -36,7 +37,7 @@ def panda_body(name: str = "panda", pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> st
     """The robot's kinematic tree as MJCF text (bodies, joints, geoms, sites)."""
     radii = [0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045]
     out = [f'<body name="{name}_base" pos="{pos[0]} {pos[1]} {pos[2]}" euler="0 0 {yaw}">',
-           '<geom type="cylinder" size="0.07 0.05" pos="0 0 0.05" rgba="0.9 0.9 0.92 1" mass="4"/>']
+           '<geom contype="2" conaffinity="1" type="cylinder" size="0.07 0.05" pos="0 0 0.05" rgba="0.9 0.9 0.92 1" mass="4"/>']
     close = 1
     for i, (a, d, alpha) in enumerate(DH, start=1):
         bpos = (a, -np.sin(alpha) * d, np.cos(alpha) * d)
@@ -44,18 +45,18 @@ def panda_body(name: str = "panda", pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> st
         r = radii[i - 1]
         out.append(f'<body name="link{i}" pos="{bpos[0]:.9f} {bpos[1]:.9f} {bpos[2]:.9f}" quat="{_quat_x(alpha)}">')
         out.append(f'<joint name="joint{i}" type="hinge" axis="0 0 1" range="{lo} {hi}" damping="1" armature="0.1"/>')
-        out.append(f'<geom type="capsule" size="{r} 0.04" rgba="0.92 0.92 0.95 1" mass="{2.0 if i < 5 else 1.0}"/>')
+        out.append(f'<geom contype="2" conaffinity="1" type="capsule" size="{r} 0.04" rgba="0.92 0.92 0.95 1" mass="{2.0 if i < 5 else 1.0}"/>')
         close += 1
     # flange and hand
     out.append(f'<body name="hand" pos="0 0 {FLANGE_D}" euler="0 0 {-np.pi / 4:.9f}">')
-    out.append('<geom type="box" size="0.02 0.1 0.03" pos="0 0 0.03" rgba="0.95 0.95 0.95 1" mass="0.7"/>')
+    out.append('<geom contype="2" conaffinity="1" type="box" size="0.02 0.1 0.03" pos="0 0 0.03" rgba="0.95 0.95 0.95 1" mass="0.7"/>')
     out.append(f'<site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0 0 1"/>')
     for side, sgn in (("left", 1), ("right", -1)):
         out.append(f'<body name="{side}_finger" pos="0 0 0.0584">')
         out.append(f'<joint name="{side}_finger_joint" type="slide" axis="0 {sgn} 0" range="0 {FINGER_MAX}" damping="10"/>')
-        out.append(f'<geom type="box" size="0.01 0.006 0.022" pos="0 {sgn * 0.008} 0.022" rgba="0.2 0.2 0.2 1" mass="0.05"/>')
+        out.append(f'<geom contype="2" conaffinity="1" type="box" size="0.01 0.006 0.022" pos="0 {sgn * 0.008} 0.022" rgba="0.2 0.2 0.2 1" mass="0.05"/>')
         # friction pad at the fingertip, facing the other finger
-        out.append(f'<geom name="{side}_pad" type="box" size="0.009 0.002 0.01" pos="0 {sgn * 0.0015} 0.035" '
+        out.append(f'<geom contype="2" conaffinity="1" name="{side}_pad" type="box" size="0.009 0.002 0.01" pos="0 {sgn * 0.0015} 0.035" '
                    'rgba="0.1 0.1 0.1 1" friction="2 0.05 0.001" condim="4" solref="0.005 1" mass="0.01"/>')
         out.append("</body>")
     out.append("</body>")

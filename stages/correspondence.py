@@ -219,7 +219,7 @@ def reference_features(ref_g: np.ndarray, ref_mask: np.ndarray, p: Correspondenc
         img = cv2.warpAffine(crop, M, size, flags=cv2.INTER_LINEAR) if not np.allclose(A, np.eye(2)) else crop
         msk = cv2.warpAffine(cmask, M, size, flags=cv2.INTER_NEAREST) if not np.allclose(A, np.eye(2)) else cmask
         kp, d = sift.detectAndCompute(img, msk)
-        if d is None:
+        if d is None or not kp:  # a small region seen steeply may hold no keypoint
             continue
         q = np.array([k.pt for k in kp])
         q = (q - off) @ np.linalg.inv(A).T / up + [x0, y0]

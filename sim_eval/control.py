@@ -1,0 +1,120 @@
+"""From the policy's action to the robot: the TCP pose, the gripper, and one control period of IK + physics.
+
+An action (7,) is the thumb tip, the index tip (robot frame, metres) and the gripper (+1 closed, -1 open).
+The TCP goes to the midpoint of the two tips, moved by the task's pad offset along the approach. The
+approach direction is the task's default (``down`` for pick-and-place; ``forward`` and pitched 40 deg down
+for the oven's handle); the gripper's closing axis is the thumb-to-index direction (``thumb_index``) or, for
+a handle grasped across its bar, in the vertical plane of the approach, which is perpendicular to the
+thumb-to-index direction (``across``). Of the two equivalent gripper orientations (closing axis +-), the one nearer the previous
+command is kept, so the wrist never flips half a turn.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import se3
+
+from .franka import FINGER_MAX
+
+
+@dataclass(frozen=True)
+class GraspSpec:
+    approach: str = "down"  # down | forward (towards the object, pitched down by ``pitch_deg``)
+    closing: str = "thumb_index"  # thumb_index | across
+    pitch_deg: float = 0.0  # forward approach: below the horizontal
+    pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
+    min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
+
+
+GRASPS = {
+    # the TCP is at the pads' tips; the pads reach 2 cm back from it. A person pinches the slice on its top
+    # face (1.6 cm up), a fruit 5 mm above its middle, the oven handle on its bar's axis.
+    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.012),
+    "fruit": GraspSpec("down", "thumb_index", pad_offset_m=0.015),
+    "oven": GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.010, min_height_m=0.06),
+}
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-9 else v
+
+
+def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray | None = None,
+                    table_z: float = 0.0) -> tuple[np.ndarray, bool]:
+    """T_base_tcp (4, 4) and gripper closed? for an action (7,) in the base frame (z = 0 at the table top)."""
+    thumb, index = np.asarray(action_base[:3], float), np.asarray(action_base[3:6], float)
+    mid = 0.5 * (thumb + index)
+    d = index - thumb
+    d_h = _unit(np.array([d[0], d[1], 0.0]))
+    if not np.any(d_h):
+        d_h = np.array([0.0, 1.0, 0.0])
+    if spec.approach == "down":
+        z = np.array([0.0, 0.0, -1.0])
+        y = d_h if spec.closing == "thumb_index" else np.array([-d_h[1], d_h[0], 0.0])
+    elif spec.approach == "forward":
+        h = np.array([-d_h[1], d_h[0], 0.0]) if spec.closing == "across" else d_h
+        if h @ _unit(np.array([mid[0], mid[1], 0.0])) < 0:  # away from the base, towards the object
+            h = -h
+        pitch = np.radians(spec.pitch_deg)
+        z = np.cos(pitch) * h - np.sin(pitch) * np.array([0.0, 0.0, 1.0])
+        y = (np.sin(pitch) * h + np.cos(pitch) * np.array([0.0, 0.0, 1.0]) if spec.closing == "across"
+             else np.array([-h[1], h[0], 0.0]))
+    else:
+        raise ValueError(f"grasp approach must be 'down' or 'forward', got {spec.approach!r}")
+    R = np.stack([np.cross(y, z), y, z], -1)
+    if R_prev is not None and np.trace(R_prev.T @ R) < np.trace(R_prev.T @ (R @ np.diag([-1.0, -1.0, 1.0]))):
+        R = R @ np.diag([-1.0, -1.0, 1.0])  # the same grasp, the closing axis reversed
+    p = mid + spec.pad_offset_m * z
+    p[2] = max(p[2], table_z + spec.min_height_m)
+    return se3.make_T(R, p), bool(action_base[6] > 0)
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    control_hz: float = 10.0
+    ik_iterations: int = 40
+    max_tcp_step_m: float = 0.05  # a command further than this from the last one is approached in steps
+
+
+class Controller:
+    """Drives a ``RobotScene``: ``step(T_world_tcp, closed)`` runs one control period (IK, then the
+    position servos tracking the joint targets, interpolated over the period, with physics)."""
+
+    def __init__(self, scene, params: ControlParams | None = None):
+        from .ik import IKParams, PandaIK
+
+        self.scene, self.p = scene, params or ControlParams()
+        self.ik = PandaIK(scene.model, IKParams(iterations=self.p.ik_iterations))
+        self.n_sub = max(1, int(round(1.0 / (self.p.control_hz * scene.model.opt.timestep))))
+        self.q_cmd = scene.data.qpos[scene.qadr].copy()
+        self.ik_error_m = 0.0
+
+    def step(self, T_world_tcp: np.ndarray, closed: bool) -> None:
+        import mujoco
+
+        s = self.scene
+        q_new, self.ik_error_m = self.ik.solve(T_world_tcp, self.q_cmd, full_q=s.data.qpos.copy())
+        q_old = self.q_cmd
+        f_target = 0.0 if closed else FINGER_MAX
+        for k in range(self.n_sub):
+            a = (k + 1) / self.n_sub
+            s.data.ctrl[s.arm_act] = (1 - a) * q_old + a * q_new
+            s.data.ctrl[s.finger_act] = f_target
+            mujoco.mj_step(s.model, s.data)
+        self.q_cmd = q_new
+
+
+def rest_fingertips(table_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Thumb and index tips (3,), world, of the mean demonstrator's open hand at the mean start pose of every
+    demonstration: the robot starts there, with its policy history filled with this action."""
+    from .demo import REST_PITCH, REST_POS, REST_YAW, palm_rotation
+    from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
+
+    shape = HandShape(1.0)
+    R = palm_rotation(REST_YAW, REST_PITCH)
+    p = np.add(REST_POS, (0.0, 0.0, table_height))
+    kp = keypoints_palm(shape, 0.0) @ R.T + (p - R @ pinch_midpoint_palm(shape))
+    return kp[4].copy(), kp[8].copy()

@@ -1,0 +1,108 @@
+"""What the robot sees: the phone's RGB-D frame, its ArUco calibration, and the object points in the phone
+(egocentric) frame, found by the same correspondence component as the stages and unprojected with depth.
+
+``points_cam`` are in the phone's camera frame (OpenCV axes); the policy's inputs and outputs live there,
+as the training data live in the first Aria camera frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import se3
+from pipeline.camera import Camera
+
+
+def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGB (H, W, 3) uint8 and z-depth (H, W) metres of the phone camera now."""
+    import mujoco
+
+    p = scene.cfg.phone
+    w, h = width or p.width, height or p.height
+    with mujoco.Renderer(scene.model, h, w) as r:
+        r.update_scene(scene.data, camera="phone")
+        rgb = r.render().copy()
+        d = None
+        if depth:
+            r.enable_depth_rendering()
+            r.update_scene(scene.data, camera="phone")
+            d = r.render().astype(np.float64)
+    return rgb, d
+
+
+@dataclass
+class PhonePoints:
+    points_cam: np.ndarray  # (N, 3) phone frame
+    names: list[str]  # output names (fruit: target/*, other0/*, ...)
+    uv: np.ndarray  # (N, 2) pixels on the phone frame
+    confidence: np.ndarray  # (N,)
+    groups: dict  # per group diagnostics of the matcher
+
+
+def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
+    """The nearest valid depth (N,) around each pixel (the minimum in a (2 win + 1)^2 window: a point on an
+    object's edge takes the object, not the table behind it)."""
+    H, W = depth.shape
+    out = np.full(len(uv), np.nan)
+    for k, (u, v) in enumerate(np.asarray(uv)):
+        if not np.all(np.isfinite([u, v])):
+            continue
+        x, y = int(round(u)), int(round(v))
+        patch = depth[max(0, y - win):min(H, y + win + 1), max(0, x - win):min(W, x + win + 1)]
+        if patch.size:
+            out[k] = float(patch.min())
+    return out
+
+
+def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
+                          prompt: str | None, params=None) -> PhonePoints:
+    """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
+    unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
+    large as in the reference frame (ratio of focal lengths); uv come back at the phone's resolution."""
+    import cv2
+
+    from stages.correspondence import CorrespondenceParams, Labels, map_labels, ordered_names
+
+    p = params or CorrespondenceParams()
+    import json
+
+    labels = Labels.load(Path(labels_file))
+    cam_d = json.loads(Path(labels_file).read_text()).get("camera")
+    ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
+    s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
+    small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
+    uv_s, conf, diag, _ = map_labels(labels, small, p)
+    uv = (uv_s + 0.5) / s - 0.5
+    src, dst = ordered_names(labels, prompt)
+    idx = [labels.point_names.index(n) for n in src]
+    uv, conf = uv[idx], conf[idx]
+    z = depth_at(depth, uv)
+    rays = camera.unproject(np.nan_to_num(uv))
+    pts = rays / rays[:, 2:3] * z[:, None]
+    return PhonePoints(pts, dst, uv, conf, diag)
+
+
+def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:
+    """The true keypoints (N, 3) in the phone frame, in the order of ``names`` (fruit: target/* first)."""
+    from .tasks import keypoints_world
+
+    kw = keypoints_world(scene.task, scene.layout)
+    order = _object_order(scene)
+    pts = []
+    for n in names:
+        obj, pt = n.split("/", 1)
+        pts.append(kw[f"{order.get(obj, obj)}/{pt}"])
+    return se3.apply(se3.inv(T_world_cam), np.array(pts)[None])[0]
+
+
+def _object_order(scene) -> dict[str, str]:
+    """Output object name -> scene object (fruit: target -> the prompt's fruit, other<k> -> the rest)."""
+    from .tasks import FRUITS
+
+    if scene.task.name != "fruit":
+        return {}
+    order = [scene.layout.target] + [f for f in FRUITS if f != scene.layout.target]
+    return {"target": order[0], **{f"other{k}": o for k, o in enumerate(order[1:])}}

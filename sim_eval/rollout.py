@@ -1,0 +1,242 @@
+"""One evaluation episode on the simulated Franka (the paper's Algorithm 1).
+
+1. A new scene from an evaluation seed (disjoint from every recording seed): the task's objects at new poses.
+2. The robot at its start pose (the TCP where every demonstration's hand starts, ~30 cm above the near middle
+   of the workspace); one phone RGB-D frame; ``T_base_phone`` from the ArUco tags.
+3. The object points in the phone frame: the expert labels carried onto the frame by the stages'
+   correspondence component and unprojected with depth (``points=privileged``: the true keypoints).
+4. The actor runs closed-loop at the control rate for the task's horizon; then the scene settles and the
+   task's success predicate is read.
+
+Actors: ``PolicyActor`` (a trained point policy, its chunks temporally aggregated, the history filled with the
+start action) and ``OracleActor`` (scripted, sees the true poses).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import se3
+
+from .control import GRASPS, ControlParams, Controller, rest_fingertips, tcp_from_action
+from .perception import PhonePoints, correspondence_points, privileged_points, render_phone
+from .phone import calibrate
+from .robot_scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
+from .tasks import get_task
+
+HORIZON = {"bread": 90, "oven": 70, "fruit": 100}  # control steps at 10 Hz (the demonstrations take 6-9 s)
+EVAL_DOMAIN = 0xE7A1  # evaluation seeds are drawn from their own SeedSequence domain
+
+
+@dataclass(frozen=True)
+class EvalParams:
+    episodes: int = 15
+    seed: int = 0
+    horizon_steps: int = 0  # 0: the task's default (HORIZON)
+    settle_s: float = 1.0
+    table_height: float = 0.0  # 0: drawn from the task's table heights
+    object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
+    points: str = "correspondence"  # correspondence | privileged
+    video_episodes: int = 3  # the first N episodes get an mp4
+    video_width: int = 320
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    control: ControlParams = field(default_factory=ControlParams)
+
+
+def eval_rng(seed: int, task: str, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([EVAL_DOMAIN, seed, sum(map(ord, task)), index]))
+
+
+def make_scene(task_name: str, index: int, p: EvalParams) -> RobotScene:
+    task = get_task(task_name)
+    rng = eval_rng(p.seed, task_name, index)
+    h = p.table_height or float(rng.choice(task.table_heights))
+    layout = task.sample_layout(rng, h)
+    if any(p.object_shift):
+        for T in layout.poses.values():
+            T[:2, 3] += p.object_shift
+    return RobotScene.build(task, layout, p.scene, int(rng.integers(1 << 30)))
+
+
+@dataclass
+class Observation:
+    rgb: np.ndarray  # (H, W, 3) phone frame at the start
+    depth: np.ndarray  # (H, W) metres
+    T_base_cam: np.ndarray  # (4, 4) the ArUco estimate
+    T_world_base: np.ndarray
+    points: PhonePoints | None  # the object points in the phone frame
+    start_action_cam: np.ndarray  # (7,) the start action (thumb, index, gripper) in the phone frame
+    table_z_base: float = 0.0
+
+
+class OracleActor:
+    name = "oracle"
+
+    def __init__(self, scene: RobotScene, control_hz: float):
+        from .oracle import interpolate, plan
+
+        self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), control_hz)
+        self.i = 0
+
+    def reset(self, obs: Observation) -> None:
+        self.i = 0
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
+        self.i += 1
+        return cmd
+
+    def horizon(self) -> int:
+        return len(self.cmds)
+
+
+class PolicyActor:
+    """A point policy, closed-loop: object points and actions in the phone frame."""
+
+    name = "policy"
+
+    def __init__(self, policy, task: str):
+        from policies.inference import Agent
+
+        self.agent = Agent(policy)
+        self.spec = GRASPS[task]
+
+    def reset(self, obs: Observation) -> None:
+        self.obs = obs
+        self.agent.reset(obs.points.points_cam, obs.start_action_cam)
+        self.R_prev = None
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        a = self.agent.step()
+        tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
+        T_base_tcp, closed = tcp_from_action(np.concatenate([tips[0], tips[1], a[6:7]]), self.spec, self.R_prev,
+                                             self.obs.table_z_base)
+        self.R_prev = T_base_tcp[:3, :3]
+        return self.obs.T_world_base @ T_base_tcp, closed
+
+
+def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
+    """Move the robot to the start (the TCP at the mean demonstration start); the start action (7,), world."""
+    from .franka import HOME
+
+    thumb, index = rest_fingertips(scene.layout.table_height)
+    a_world = np.concatenate([thumb, index, [-1.0]])
+    tips_b = se3.apply(se3.inv(scene.T_world_base), np.stack([thumb, index])[None])[0]
+    T_b, _ = tcp_from_action(np.concatenate([tips_b[0], tips_b[1], [-1.0]]), GRASPS[scene.task.name],
+                             None, 0.0)
+    q = np.array(HOME)
+    for _ in range(10):  # a large reorientation from home takes more than one control step's iterations
+        q, err = ctrl.ik.solve(scene.T_world_base @ T_b, q)
+        if err < 1e-3:
+            break
+    if err > 0.005:
+        raise RuntimeError(f"the start pose is out of reach (IK error {1000 * err:.1f} mm)")
+    scene.reset(q)
+    ctrl.q_cmd = q.copy()
+    return a_world
+
+
+def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: Path) -> Observation:
+    rgb, depth = render_phone(scene)
+    cam = p.scene.phone.camera()
+    T_base_cam = calibrate(rgb, cam, tag_poses_base(scene.task.name, scene.layout.table_height), TAG_SIZE_M)
+    T_world_cam = scene.T_world_base @ T_base_cam
+    tips_cam = se3.apply(se3.inv(T_world_cam), np.stack([a_world[:3], a_world[3:6]])[None])[0]
+    start_cam = np.concatenate([tips_cam[0], tips_cam[1], a_world[6:]])
+    from .perception import _object_order  # noqa: F401 - names are the labels' output names
+
+    prompt = None
+    if scene.task.name == "fruit":
+        from .tasks import prompt as task_prompt
+
+        prompt = task_prompt(scene.task, scene.layout)
+    if p.points == "privileged":
+        from stages.correspondence import Labels, ordered_names
+
+        labels = Labels.load(labels_file)
+        _, names = ordered_names(labels, prompt)
+        pts = PhonePoints(privileged_points(scene, T_world_cam, names), names, np.zeros((len(names), 2)),
+                          np.ones(len(names)), {})
+    elif p.points == "correspondence":
+        pts = correspondence_points(rgb, depth, cam, labels_file, prompt)
+    else:
+        raise ValueError(f"eval points must be 'correspondence' or 'privileged', got {p.points!r}")
+    return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam)
+
+
+def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels_file: Path,
+                video_path: Path | None = None) -> dict:
+    """One episode -> a result dict (success, reason, figures). ``actor_factory(scene) -> actor``."""
+    import mujoco
+
+    t0 = time.perf_counter()
+    scene = make_scene(task_name, index, p)
+    ctrl = Controller(scene, p.control)
+    a_world = start_pose(scene, ctrl)
+    for _ in range(int(0.3 / scene.model.opt.timestep)):
+        mujoco.mj_step(scene.model, scene.data)
+    obs = observe(scene, a_world, p, labels_file)
+    T_world_cam_true = scene.T_world_phone
+    T_world_cam_est = scene.T_world_base @ obs.T_base_cam
+    calib = {"position_mm": 1000 * float(np.linalg.norm(T_world_cam_est[:3, 3] - T_world_cam_true[:3, 3])),
+             "rotation_deg": se3.rot_angle_deg(T_world_cam_est[:3, :3].T @ T_world_cam_true[:3, :3])}
+    true_pts = privileged_points(scene, T_world_cam_true, obs.points.names)
+    point_err = 1000 * np.linalg.norm(obs.points.points_cam - true_pts, axis=1)
+    actor = actor_factory(scene)
+    actor.reset(obs)
+    horizon = p.horizon_steps or (actor.horizon() if hasattr(actor, "horizon") else HORIZON[task_name])
+    frames = []
+    renderer = None
+    if video_path is not None:
+        vw = p.video_width
+        vh = int(round(vw * p.scene.phone.height / p.scene.phone.width))
+        renderer = mujoco.Renderer(scene.model, vh, vw)
+    ik_err, t_ctrl = [], 0.0
+    tcp_path = []
+    for step in range(horizon):
+        tc = time.perf_counter()
+        T_cmd, closed = actor.act()
+        if not np.all(np.isfinite(T_cmd)):
+            break
+        ctrl.step(T_cmd, closed)
+        t_ctrl += time.perf_counter() - tc
+        ik_err.append(ctrl.ik_error_m)
+        tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())
+        if renderer is not None:
+            renderer.update_scene(scene.data, camera="phone")
+            frames.append(renderer.render().copy())
+    for _ in range(int(p.settle_s / scene.model.opt.timestep)):
+        mujoco.mj_step(scene.model, scene.data)
+    ok, reason = scene.success()
+    if renderer is not None:
+        renderer.update_scene(scene.data, camera="phone")
+        frames.append(renderer.render().copy())
+        renderer.close()
+        _write_video(video_path, frames, p.control.control_hz)
+    return {"task": task_name, "episode": index, "success": bool(ok), "reason": reason,
+            "actor": getattr(actor, "name", type(actor).__name__), "steps": len(ik_err),
+            "control_steps_per_s": len(ik_err) / max(t_ctrl, 1e-9), "wall_s": time.perf_counter() - t0,
+            "ik_error_mm_p95": float(np.percentile(1000 * np.array(ik_err), 95)) if ik_err else None,
+            "calibration": calib, "point_error_mm": point_err.tolist(),
+            "point_error_mm_median": float(np.nanmedian(point_err)),
+            "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
+            "table_height": scene.layout.table_height, "target": scene.layout.target,
+            "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path}
+
+
+def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        for f in frames:
+            w.append_data(f)
+    tmp.replace(path)
+
+
+def params_dict(p: EvalParams) -> dict:
+    return asdict(p)

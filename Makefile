@@ -10,7 +10,16 @@ ARGS    ?=
 TRAIN_ARGS ?=
 export MUJOCO_GL ?= egl
 
+QUICK   ?=
+# QUICK=1: a first look (20 demonstrations, 600 training steps, 5 evaluation episodes); its policy is weaker
+ifeq ($(QUICK),1)
+EPISODES := 20
+TRAIN_ARGS += --set train.steps=600
+EVAL_EPISODES ?= 5
+endif
+EVAL_EPISODES ?=
 EP_ARG  := $(if $(EPISODES),--episodes $(EPISODES),)
+EV_ARG  := $(if $(EVAL_EPISODES),--episodes $(EVAL_EPISODES),)
 WK_ARG  := $(if $(WORKERS),--workers $(WORKERS),)
 REC_ARG := $(if $(RECORDINGS),--recordings $(RECORDINGS),)
 
@@ -45,11 +54,15 @@ train: .venv/.installed
 	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) --quiet
 	$(EGO) train --task $(TASK) $(TRAIN_ARGS)
 
+# The whole chain: recordings, store, policy (each reused when up to date), then the evaluation episodes.
 eval: .venv/.installed
-	$(EGO) eval --task $(TASK) $(ARGS)
+	$(EGO) dataset --task $(TASK) $(EP_ARG) $(WK_ARG) $(REC_ARG) --scheduler $(SCHEDULER) --quiet
+	$(EGO) train --task $(TASK) $(TRAIN_ARGS)
+	$(EGO) eval --task $(TASK) $(EV_ARG) $(subst --set,--train-set,$(TRAIN_ARGS)) $(WK_ARG) --scheduler $(SCHEDULER) $(ARGS)
+	@if [ "$(QUICK)" = "1" ]; then echo "QUICK=1: a first look (20 demonstrations, 600 training steps, 5 episodes); this policy is weaker than the full run's (make eval)"; fi
 
 bench: .venv/.installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 clean:
-	rm -rf cache recordings runs bench_out datasets/*/dataset.zarr datasets/*/runs datasets/*/report .pytest_cache
+	rm -rf cache recordings runs evals bench_out datasets/*/dataset.zarr datasets/*/runs datasets/*/report .pytest_cache

@@ -180,7 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser("train", help="train the point policy").set_defaults(func=not_yet("train", "issue 5"))
     else:
         add_train(sub)
-    sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
+    try:
+        from sim_eval.evaluate import add_parser as add_eval
+    except ImportError:
+        sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
+    else:
+        add_eval(sub)
     return ap
 
 
@@ -189,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ValueError, KeyError) as e:
+    except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
         print(f"egozero: error: {e}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,299 @@
+"""``egozero eval``: evaluation episodes in parallel on Dask, a report, videos and the phone-frame points plot.
+
+    egozero eval --task bread [--episodes 15] [--checkpoint RUN_DIR] [--actor policy|oracle]
+                 [--set eval.X=V scene.X=V control.X=V phone.X=V] [--scheduler local|sync|tcp://..]
+
+Without ``--checkpoint`` the policy is the trainer's run for the task's current store and the given
+``--train-set`` options (trained first when missing; a finished run is reused). Results are cached per
+episode under ``evals/<task>/<key>/`` where the key hashes the actor (its run key), the evaluation
+parameters and the evaluator's code: a rerun recomputes nothing, an interrupted one resumes.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.hashing import code_fingerprint, hash_parts
+
+from .rollout import EvalParams
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    """What acts: ``policy`` (a trained run folder) or ``oracle`` (scripted, sees the true poses)."""
+
+    kind: str = "policy"
+    run_dir: str = ""
+
+    def key(self) -> str:
+        if self.kind == "policy":
+            return "policy:" + json.loads((Path(self.run_dir) / "config.json").read_text())["key"]
+        return self.kind
+
+    def make(self, task: str):
+        from .rollout import OracleActor, PolicyActor
+
+        if self.kind == "oracle":
+            return lambda scene, p: OracleActor(scene, p.control.control_hz)
+        if self.kind == "policy":
+            import torch
+
+            from policies.inference import Policy
+
+            torch.set_num_threads(1)
+            policy = Policy.load(Path(self.run_dir))
+            return lambda scene, p: PolicyActor(policy, task)
+        raise ValueError(f"unknown actor {self.kind!r}: policy or oracle")
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (low, high) of a success rate k/n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
+
+
+def eval_key(task: str, actor: ActorSpec, p: EvalParams) -> str:
+    q = dataclasses.replace(p, episodes=0, video_episodes=0)  # more episodes or videos extend, not change, a run
+    return hash_parts("eval", task, actor.key(), dataclasses.asdict(q), code_fingerprint("sim_eval.rollout"))
+
+
+def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file: str, out_dir: str,
+             video: bool) -> dict:
+    """One episode in a worker, its result cached as ``episodes/ep<NNN>.json`` (atomic)."""
+    out = Path(out_dir) / "episodes" / f"ep{index:03d}.json"
+    if out.exists():
+        r = json.loads(out.read_text())
+        if not video or (r.get("video") and Path(r["video"]).exists()):
+            return r
+    from .rollout import run_episode
+
+    factory = actor.make(task)
+    try:
+        r = run_episode(task, index, p, lambda scene: factory(scene, p), Path(labels_file),
+                        Path(out_dir) / "videos" / f"ep{index:03d}.mp4" if video else None)
+    except Exception as e:  # one bad episode never stops the evaluation: it fails with its reason
+        r = {"task": task, "episode": index, "success": False, "reason": f"error: {type(e).__name__}: {e}",
+             "actor": actor.kind}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(r))
+    os.replace(tmp, out)
+    return r
+
+
+def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: str = "local",
+             workers: int | None = None, progress: bool = True, out_dir: Path | None = None) -> dict:
+    """Run (or reuse) ``p.episodes`` episodes; write the report; return it."""
+    from tqdm import tqdm
+
+    from pipeline.executors import LazyExecutor
+
+    labels_file = root / "datasets" / task / "labels.json"
+    if not labels_file.exists():
+        raise FileNotFoundError(f"no expert labels {labels_file}: make them with `python -m sim_eval.labels --task {task}`")
+    key = eval_key(task, actor, p)
+    out = Path(out_dir) if out_dir else root / "evals" / task / key[:16]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    ex = LazyExecutor(scheduler, workers)
+    results = {}
+    try:
+        todo = []
+        for i in range(p.episodes):
+            f = out / "episodes" / f"ep{i:03d}.json"
+            want_video = i < p.video_episodes
+            if f.exists():
+                r = json.loads(f.read_text())
+                if not want_video or (r.get("video") and Path(r["video"]).exists()):
+                    results[i] = r
+                    continue
+            todo.append(i)
+        futs = {ex.submit(_episode, task, i, p, actor, str(labels_file), str(out), i < p.video_episodes,
+                          key=f"eval|{key[:10]}|{i}"): i for i in todo}
+        for fut in tqdm(ex.as_completed(list(futs)), total=len(futs), desc=f"eval {task}", unit="ep",
+                        disable=not progress):
+            r = fut.result()
+            results[r["episode"]] = r
+    finally:
+        ex.close()
+    eps = [results[i] for i in range(p.episodes)]
+    report = summarise(task, actor, p, eps, key, time.perf_counter() - t0, len(todo))
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    (out / "report.md").write_text(markdown(report))
+    try:
+        plot_points(root, task, eps, out / "points.png")
+    except (FileNotFoundError, ValueError) as e:  # no store (an oracle evaluation before any dataset)
+        report["points_plot"] = f"not drawn: {e}"
+    report["dir"] = str(out)
+    return report
+
+
+def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: str, wall: float, computed: int
+              ) -> dict:
+    k, n = sum(bool(e["success"]) for e in eps), len(eps)
+    lo, hi = wilson(k, n)
+    fails = Counter(_reason_class(e["reason"]) for e in eps if not e["success"])
+    per = [e for e in eps if "point_error_mm_median" in e]
+    sps = [e["control_steps_per_s"] for e in per if e.get("control_steps_per_s")]
+    return {"task": task, "actor": actor.kind, "checkpoint": actor.run_dir or None, "key": key,
+            "successes": k, "episodes": n, "success_rate": k / max(n, 1), "wilson95": [lo, hi],
+            "failure_reasons": dict(fails.most_common()),
+            "point_error_mm_median": float(np.median([e["point_error_mm_median"] for e in per])) if per else None,
+            "calibration_mm_max": float(max(e["calibration"]["position_mm"] for e in per)) if per else None,
+            "calibration_deg_max": float(max(e["calibration"]["rotation_deg"] for e in per)) if per else None,
+            "control_steps_per_s_median": float(np.median(sps)) if sps else None,
+            "wall_s": round(wall, 1), "episodes_computed": computed,
+            "params": dataclasses.asdict(p),
+            "per_episode": [{k2: e.get(k2) for k2 in ("episode", "success", "reason", "target", "table_height",
+                                                       "point_error_mm_median", "steps", "video")} for e in eps]}
+
+
+def _reason_class(reason: str) -> str:
+    """Group failure texts: numbers vary per episode, the kind does not."""
+    import re
+
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)
+
+
+def markdown(r: dict) -> str:
+    lo, hi = r["wilson95"]
+    lines = [f"# Evaluation: {r['task']} ({r['actor']})", "",
+             "| task | actor | successes | rate | Wilson 95 % |", "|---|---|---|---|---|",
+             f"| {r['task']} | {r['actor']} | {r['successes']}/{r['episodes']} | {100 * r['success_rate']:.0f} % | "
+             f"{100 * lo:.0f}-{100 * hi:.0f} % |", ""]
+    if r["failure_reasons"]:
+        lines += ["Failure reasons:", ""] + [f"- {k}: {v}" for k, v in r["failure_reasons"].items()] + [""]
+    if r["point_error_mm_median"] is not None:
+        lines.append(f"Object points on the phone frame: median error {r['point_error_mm_median']:.1f} mm "
+                     f"(correspondence + depth against the true keypoints). ArUco calibration: at most "
+                     f"{r['calibration_mm_max']:.1f} mm / {r['calibration_deg_max']:.2f} deg from the true phone pose.")
+    if r["control_steps_per_s_median"]:
+        lines.append(f"Control: {r['control_steps_per_s_median']:.0f} control steps/s (IK + physics), median over episodes.")
+    lines += ["", "| episode | success | reason | point error (mm) |", "|---|---|---|---|"]
+    for e in r["per_episode"]:
+        pe = e.get("point_error_mm_median")
+        lines.append(f"| {e['episode']} | {'yes' if e['success'] else 'no'} | {e['reason']} | "
+                     f"{'' if pe is None else f'{pe:.1f}'} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_points(root: Path, task: str, eps: list[dict], path: Path) -> None:
+    """The evaluation's phone-frame object points over the training distribution (first camera frames), as
+    the paper's figure 3: where the policy is asked to generalise."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from policies.data import load_store
+
+    store = load_store(root / "datasets" / task / "dataset.zarr")
+    train = np.concatenate([e.object_points for e in store.episodes if not e.augmented])
+    aug = np.concatenate([e.object_points for e in store.episodes if e.augmented]) if any(
+        e.augmented for e in store.episodes) else np.zeros((0, 3))
+    ev = np.concatenate([np.array(e["points_cam"]) for e in eps if e.get("points_cam")]) if any(
+        e.get("points_cam") for e in eps) else np.zeros((0, 3))
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    if len(aug):
+        ax.scatter(*aug[::7].T, s=1, c="0.8", label="training, augmented")
+    ax.scatter(*train.T, s=3, c="tab:blue", label="training (first Aria frame)")
+    if len(ev):
+        ax.scatter(*ev.T, s=12, c="tab:red", label="evaluation (phone frame)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"{task}: object points, camera frames (OpenCV axes)")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def params_from_sets(sets: list[str], base: EvalParams | None = None) -> EvalParams:
+    """``eval.X=V``, ``scene.X=V``, ``phone.X=V``, ``control.X=V`` -> EvalParams."""
+    from pipeline.stage import parse_value
+
+    p = base or EvalParams()
+    groups: dict[str, dict] = {"eval": {}, "scene": {}, "phone": {}, "control": {}}
+    for s in sets:
+        lhs, eq, rhs = s.partition("=")
+        scope, _, name = lhs.partition(".")
+        if not eq or scope not in groups:
+            raise ValueError(f"--set expects eval.X=V, scene.X=V, phone.X=V or control.X=V, got {s!r}")
+        v = parse_value(rhs)
+        groups[scope][name] = tuple(v) if isinstance(v, list) else v
+
+    def rep(obj, kw, what):
+        names = {f.name for f in dataclasses.fields(obj)}
+        bad = set(kw) - names
+        if bad:
+            raise ValueError(f"{what} has no field {sorted(bad)}; it has {sorted(names)}")
+        return dataclasses.replace(obj, **kw)
+
+    scene = rep(p.scene, groups["scene"], "scene")
+    scene = dataclasses.replace(scene, phone=rep(scene.phone, groups["phone"], "phone"))
+    p = rep(p, groups["eval"], "eval")
+    return dataclasses.replace(p, scene=scene, control=rep(p.control, groups["control"], "control"))
+
+
+def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: list[str], progress: bool) -> Path:
+    if checkpoint:
+        run = Path(checkpoint)
+        if not (run / "weights.pt").exists():
+            raise FileNotFoundError(f"checkpoint {run}: no weights.pt (a run folder of `egozero train`)")
+        return run
+    from policies.trainer import parse_sets, train
+
+    pcfg, tcfg = parse_sets(train_sets)
+    store = Path(tcfg.store) if tcfg.store else root / "datasets" / task / "dataset.zarr"
+    return train(store, root / "runs" / task, pcfg, tcfg, progress=progress)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from pipeline.tasks import Layout
+
+    layout = Layout.from_env(args.root)
+    root = layout.root
+    p = params_from_sets(args.sets)
+    if args.episodes is not None:
+        p = dataclasses.replace(p, episodes=args.episodes)
+    if args.actor == "oracle":
+        actor = ActorSpec("oracle")
+    else:
+        actor = ActorSpec("policy", str(resolve_policy(root, args.task, args.checkpoint, args.train_sets,
+                                                       not args.quiet)))
+    r = evaluate(args.task, actor, p, root, args.scheduler, args.workers, progress=not args.quiet)
+    print(markdown(r))
+    print(f"report: {r['dir']}/report.md  (json, videos/, points.png beside it); "
+          f"{r['episodes_computed']} episodes computed in {r['wall_s']:.0f} s")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy (or the scripted oracle) on the simulated Franka")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=None, help="default 15")
+    p.add_argument("--checkpoint", default=None, help="a run folder of `egozero train` (default: the task's run)")
+    p.add_argument("--actor", default="policy", choices=("policy", "oracle"))
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")
+    p.add_argument("--train-set", dest="train_sets", action="append", default=[], metavar="train.X=V | policy.X=V")
+    p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--root", default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_eval)

@@ -1,0 +1,116 @@
+"""The Franka evaluator: action -> TCP mapping, Wilson intervals, a scripted oracle episode that succeeds in
+real physics, and a trained checkpoint rolled out end to end (few steps) through correspondence, ArUco
+calibration, the agent, IK and physics, with its per-episode cache."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import se3
+from sim_eval.control import GRASPS, GraspSpec, tcp_from_action
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_tcp_is_the_fingertip_midpoint_and_closes_along_thumb_to_index():
+    thumb, index = np.array([0.4, -0.03, 0.10]), np.array([0.4, 0.03, 0.12])
+    T, closed = tcp_from_action(np.r_[thumb, index, 1.0], GraspSpec("down", "thumb_index", pad_offset_m=0.01))
+    assert closed
+    assert np.allclose(T[:3, 3], [0.4, 0.0, 0.11 - 0.01])  # pad offset along the approach (down)
+    assert np.allclose(T[:3, 2], [0, 0, -1])
+    assert abs(abs(T[:3, 1] @ [0, 1, 0]) - 1) < 1e-9  # closing axis = horizontal thumb -> index
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3)) and np.isclose(np.linalg.det(T[:3, :3]), 1)
+    # the same grasp with thumb and index swapped keeps the previous wrist orientation (no half-turn)
+    T2, _ = tcp_from_action(np.r_[index, thumb, -1.0], GraspSpec("down"), R_prev=T[:3, :3])
+    assert se3.rot_angle_deg(T2[:3, :3].T @ T[:3, :3]) < 1e-6
+    # never below the table
+    T3, _ = tcp_from_action(np.r_[thumb - [0, 0, 0.2], index - [0, 0, 0.2], -1.0], GRASPS["bread"])
+    assert np.isclose(T3[2, 3], GRASPS["bread"].min_height_m)
+
+
+def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
+    spec = GraspSpec("forward", "across", pitch_deg=40.0)
+    thumb, index = np.array([0.6, -0.05, 0.2]), np.array([0.6, 0.05, 0.2])  # along a bar parallel to y
+    T, _ = tcp_from_action(np.r_[thumb, index, -1.0], spec)
+    a = T[:3, 2]
+    assert a[0] > 0 and np.isclose(np.degrees(np.arcsin(-a[2])), 40.0)  # forward, 40 deg down
+    assert abs(T[:3, 1] @ [0, 1, 0]) < 1e-9  # the closing axis is across the bar (in the x-z plane)
+
+
+def test_wilson_interval_known_values():
+    from sim_eval.evaluate import wilson
+
+    lo, hi = wilson(11, 15)
+    assert abs(lo - 0.4805) < 1e-3 and abs(hi - 0.8910) < 1e-3
+    lo, hi = wilson(15, 15)
+    assert hi == 1.0 and abs(lo - 0.7961) < 1e-3
+    assert wilson(0, 15)[0] == 0.0
+
+
+def test_scripted_oracle_succeeds_in_physics():
+    from sim_eval.rollout import EvalParams, OracleActor, run_episode
+
+    p = EvalParams(video_episodes=0)
+    r = run_episode("bread", 0, p, lambda s: OracleActor(s, p.control.control_hz), ROOT / "datasets/bread/labels.json")
+    assert r["success"], r["reason"]
+    assert r["calibration"]["position_mm"] < 5 and r["calibration"]["rotation_deg"] < 1
+    assert r["ik_error_mm_p95"] < 2.0
+
+
+def _bread_store(path: Path, n_src: int = 6, T: int = 25) -> None:
+    from pipeline.store import write_store
+
+    rng = np.random.default_rng(0)
+    eps = {}
+    for s in range(n_src):
+        pts = rng.uniform(-0.2, 0.2, (11, 3)) + [0, 0.2, 0.6]
+        w = np.linspace(0, 1, T)[:, None]
+        mid = (1 - w) * np.array([0.0, -0.1, 0.4]) + w * pts[0]
+        a = np.c_[mid - [0.02, 0, 0], mid + [0.02, 0, 0], np.where(w[:, 0] > 0.7, 1.0, -1.0)]
+        eps[f"ep{s:03d}"] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32)},
+                             {"source_episode": f"ep{s:03d}", "augmentation": "none"})
+    write_store(path, eps, {"task": "bread", "content_key": "test-bread-v1", "point_names": [f"p{i}" for i in range(11)]})
+
+
+def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
+    from policies.model import PolicyConfig
+    from policies.trainer import TrainConfig, train
+    from sim_eval.evaluate import ActorSpec, evaluate
+    from sim_eval.rollout import EvalParams
+
+    store = tmp_path / "datasets/bread/dataset.zarr"
+    _bread_store(store)
+    (tmp_path / "datasets/bread").mkdir(parents=True, exist_ok=True)
+    for f in ("labels.json", "reference.png"):
+        (tmp_path / "datasets/bread" / f).write_bytes((ROOT / "datasets/bread" / f).read_bytes())
+    run = train(store, tmp_path / "runs", PolicyConfig(width=32, layers=1), TrainConfig(steps=20, batch=16, eval_every=10),
+                progress=False)
+    p = EvalParams(episodes=1, horizon_steps=6, settle_s=0.2, video_episodes=1, video_width=160)
+    r = evaluate("bread", ActorSpec("policy", str(run)), p, tmp_path, scheduler="sync", progress=False)
+    ep = json.loads((Path(r["dir"]) / "episodes/ep000.json").read_text())
+    assert ep["actor"] == "policy" and ep["steps"] == 6, ep["reason"]
+    assert len(ep["points_cam"]) == 11 and np.isfinite(ep["points_cam"]).all()
+    assert Path(ep["video"]).stat().st_size > 1000
+    assert (Path(r["dir"]) / "report.md").read_text().count("| 0 |") == 1
+    assert (Path(r["dir"]) / "points.png").exists()
+    again = evaluate("bread", ActorSpec("policy", str(run)), p, tmp_path, scheduler="sync", progress=False)
+    assert again["episodes_computed"] == 0 and again["successes"] == r["successes"]
+    # another condition is another evaluation
+    other = evaluate("bread", ActorSpec("policy", str(run)), dataclasses.replace(p, settle_s=0.3, video_episodes=0),
+                     tmp_path, scheduler="sync", progress=False)
+    assert other["dir"] != r["dir"] and other["episodes_computed"] == 1
+
+
+def test_eval_sets_reach_nested_parameters():
+    from sim_eval.evaluate import params_from_sets
+
+    p = params_from_sets(["eval.episodes=3", "scene.light_diffuse=0.4", "phone.fovy_deg=60", "control.control_hz=20",
+                          "scene.phone_eye=[-0.4, -0.3, 0.5]"])
+    assert (p.episodes, p.scene.light_diffuse, p.scene.phone.fovy_deg, p.control.control_hz) == (3, 0.4, 60, 20)
+    assert p.scene.phone_eye == (-0.4, -0.3, 0.5)
+    with pytest.raises(ValueError, match="no field"):
+        params_from_sets(["scene.nope=1"])

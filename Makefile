@@ -65,4 +65,4 @@ bench: .venv/.installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 clean:
-	rm -rf cache recordings runs evals bench_out datasets/*/dataset.zarr datasets/*/runs datasets/*/report .pytest_cache
+	rm -rf cache recordings runs evals bench_out datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache

@@ -24,6 +24,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=None, help="use the first N recordings")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="STAGE.PARAM=VALUE")
     p.add_argument("--dag", default=None, help="module:function building the DAG (default: from the task spec)")
+    p.add_argument("--store", default="dataset.zarr", help="the store's name in datasets/<task>/ (variants)")
 
 
 def _config(args: argparse.Namespace, dry_run: bool):
@@ -40,7 +41,7 @@ def _config(args: argparse.Namespace, dry_run: bool):
         cache_root=str(layout.cache), dataset_dir=str(layout.dataset_dir(args.task)), overrides=overrides,
         force=tuple(getattr(args, "force", []) or ()), only=getattr(args, "only", None), episodes=args.episodes,
         scheduler=getattr(args, "scheduler", "sync"), workers=getattr(args, "workers", None), dry_run=dry_run,
-        progress=not getattr(args, "quiet", False),
+        progress=not getattr(args, "quiet", False), store_name=args.store,
     )
 
 
@@ -86,7 +87,9 @@ def cmd_dataset(args: argparse.Namespace) -> int:
                 print(f"    {len(es):4d} x {r}  ({', '.join(es[:4])}{' ...' if len(es) > 4 else ''})")
         return 0
     print(summary(m))
-    report = Path(cfg.dataset_dir) / "report" / "summary.md"
+    from stages.report import report_dir
+
+    report = report_dir(Path(cfg.dataset_dir) / cfg.store_name) / "summary.md"
     if m.get("published") and report.exists():
         print()
         print(report.read_text().rstrip())
@@ -109,7 +112,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         failed = len(prev["stages"].get(n, {}).get("failed", []))
         rows.append([n, len(s["cached"]), len(s["plan"]), stale, failed])
     print(_table(rows, ["stage", "cached", "to compute", "of which stale", "failed last run"]))
-    store = Path(cfg.dataset_dir) / "dataset.zarr"
+    store = Path(cfg.dataset_dir) / cfg.store_name
     print(f"store: {store} {'present' if store.exists() else 'absent'}")
     return 0
 

@@ -45,6 +45,7 @@ class RunConfig:
     recordings: str
     cache_root: str
     dataset_dir: str  # datasets/<task>: holds dataset.zarr and runs/
+    store_name: str = "dataset.zarr"  # the published store in dataset_dir (variants: another name)
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     force: tuple[str, ...] = ()
     only: str | None = None
@@ -435,7 +436,7 @@ class Runner:
         provenance = {n: {"fingerprint": self.info[n].fingerprint, "params": self.info[n].params_canon}
                       for n in self.dag.names}
         content_key = hash_parts("publish", provenance, sorted((e, r["key"]) for e, r in finals.items()))
-        store_path = self.dataset_dir / "dataset.zarr"
+        store_path = self.dataset_dir / self.cfg.store_name
         if _store_key(store_path) == content_key:
             return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": False}
         entries = {e: {n: self.store.open(n, results[n][e]["key"]) for n in self.dag.names

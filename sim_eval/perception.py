@@ -106,3 +106,21 @@ def _object_order(scene) -> dict[str, str]:
         return {}
     order = [scene.layout.target] + [f for f in FRUITS if f != scene.layout.target]
     return {"target": order[0], **{f"other{k}": o for k, o in enumerate(order[1:])}}
+
+
+def mono_depth_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path, prompt: str | None,
+                      T_cam_tags: list[np.ndarray], seed: int) -> PhonePoints:
+    """The ablation: the labels' pixels (same correspondence) unprojected with a *simulated monocular* depth
+    (stages.point_sources: the rendered depth warped by a smooth field, an unknown scale and shift), calibrated
+    by an affine fit to the depths of the ArUco tags' corners (known from the calibration)."""
+    from stages.point_sources import MonoDepthParams, simulate_mono_depth
+
+    pts = correspondence_points(rgb, depth, camera, labels_file, prompt)
+    corners = np.concatenate(T_cam_tags)  # (K, 3) tag corners in the phone frame
+    uv_t, vis = camera.project(corners)
+    z_true = depth_at(depth, pts.uv)
+    z, _ = simulate_mono_depth(z_true, pts.uv, corners[vis, 2], uv_t[vis], camera.width,
+                               np.random.default_rng(seed), MonoDepthParams())
+    rays = camera.unproject(np.nan_to_num(pts.uv))
+    pts.points_cam = rays / rays[:, 2:3] * z[:, None]
+    return pts

@@ -171,6 +171,7 @@ class RobotScene:
     data: object
     T_world_base: np.ndarray
     T_world_phone: np.ndarray  # the truth (the evaluator uses the ArUco estimate)
+    seed: int = 0
 
     @classmethod
     def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
@@ -180,7 +181,7 @@ class RobotScene:
         model = mujoco.MjModel.from_xml_string(xml, assets=assets)
         data = mujoco.MjData(model)
         s = cls(task, layout, cfg, model, data, T_world_base(task.name, layout.table_height),
-                T_world_phone(cfg, layout.table_height))
+                T_world_phone(cfg, layout.table_height), seed)
         s.qadr = np.array([model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.dadr = np.array([model.jnt_dofadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.fadr = np.array([model.jnt_qposadr[model.joint(f"{k}_finger_joint").id] for k in ("left", "right")])

@@ -39,7 +39,7 @@ class EvalParams:
     settle_s: float = 1.0
     table_height: float = 0.0  # 0: drawn from the task's table heights
     object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
-    points: str = "correspondence"  # correspondence | privileged
+    points: str = "correspondence"  # correspondence | mono_depth | privileged
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -162,8 +162,16 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
                           np.ones(len(names)), {})
     elif p.points == "correspondence":
         pts = correspondence_points(rgb, depth, cam, labels_file, prompt)
+    elif p.points == "mono_depth":
+        from .perception import mono_depth_points
+        from .phone import tag_corners
+
+        T_cam_base = se3.inv(T_base_cam)
+        tags = [se3.apply(T_cam_base, tag_corners(T, TAG_SIZE_M)[None])[0]
+                for T in tag_poses_base(scene.task.name, scene.layout.table_height).values()]
+        pts = mono_depth_points(rgb, depth, cam, labels_file, prompt, tags, scene.seed)
     else:
-        raise ValueError(f"eval points must be 'correspondence' or 'privileged', got {p.points!r}")
+        raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
     return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam)
 
 

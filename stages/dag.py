@@ -17,6 +17,7 @@ from .episode import episode
 from .hand_fusion import hand_fusion
 from .ingest import discover, ingest
 from .outliers import outliers
+from .point_sources import mono_depth, privileged
 from .quality import quality
 from .report import publish
 from .tracking import tracking
@@ -26,3 +27,15 @@ from .triangulate import triangulate
 def build() -> Dag:
     return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, epipolar_filter, triangulate, episode,
                        outliers, augment, quality], publish=publish, discover=discover)
+
+
+def build_mono() -> Dag:
+    """The ablation with monocular depth (simulated, stages.point_sources) in place of triangulation."""
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, mono_depth, episode, outliers, augment,
+                       quality], publish=publish, discover=discover)
+
+
+def build_privileged() -> Dag:
+    """The upper bound: the true keypoints in place of the perceived object points (simulated recordings)."""
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, privileged, episode, outliers, augment,
+                       quality], publish=publish, discover=discover)

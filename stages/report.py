@@ -115,6 +115,11 @@ def plot_first_frames(path: Path, frames: list[tuple[str, np.ndarray, np.ndarray
     cv2.imwrite(str(path), np.vstack(rows))
 
 
+def report_dir(store: Path) -> Path:
+    """``report/`` beside ``dataset.zarr``; ``report-<name>/`` beside a variant store ``<name>.zarr``."""
+    return store.parent / ("report" if store.name == "dataset.zarr" else f"report-{store.name.removesuffix('.zarr')}")
+
+
 def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str, Any], attrs: dict[str, Any]) -> None:
     episodes, figures, names = {}, {}, []
     for eid, es in sorted(entries.items()):
@@ -145,7 +150,7 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
                                  "mad_m": o["mad"].tolist(), "rejected": o.attrs["rejected"]}
     write_store(path, episodes, out_attrs)
     # the report beside the store
-    rep = Path(path).parent / "report"
+    rep = report_dir(Path(path))
     rep.mkdir(exist_ok=True)
     task = attrs.get("task", "")
     (rep / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -23,7 +23,8 @@ EV_ARG  := $(if $(EVAL_EPISODES),--episodes $(EVAL_EPISODES),)
 WK_ARG  := $(if $(WORKERS),--workers $(WORKERS),)
 REC_ARG := $(if $(RECORDINGS),--recordings $(RECORDINGS),)
 
-.PHONY: setup test record dataset stage train eval bench clean
+comma := ,
+.PHONY: setup test record dataset stage train eval table bench clean
 
 .venv/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv .venv
@@ -61,8 +62,18 @@ eval: .venv/.installed
 	$(EGO) eval --task $(TASK) $(EV_ARG) $(subst --set,--train-set,$(TRAIN_ARGS)) $(WK_ARG) --scheduler $(SCHEDULER) $(ARGS)
 	@if [ "$(QUICK)" = "1" ]; then echo "QUICK=1: a first look (20 demonstrations, 600 training steps, 5 episodes); this policy is weaker than the full run's (make eval)"; fi
 
+# The paper's Table 1 in simulation: the three stores per task (each reusing the stage cache), then every row.
+TABLE_TASKS ?= bread,oven,fruit
+table: .venv/.installed
+	for t in $(subst $(comma), ,$(TABLE_TASKS)); do \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet || exit 1; \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_mono --store dataset_mono.zarr || exit 1; \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_privileged --store dataset_privileged.zarr || exit 1; \
+	done
+	$(EGO) table --tasks $(TABLE_TASKS) $(EV_ARG) $(WK_ARG) --scheduler $(SCHEDULER) $(ARGS)
+
 bench: .venv/.installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 clean:
-	rm -rf cache recordings runs evals bench_out datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache
+	rm -rf cache recordings runs evals tables bench_out datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache

@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
     else:
         add_eval(sub)
+        from sim_eval.table import add_parser as add_table
+
+        add_table(sub)
     return ap
 
 

@@ -27,6 +27,10 @@ class PolicyConfig:
     sigma: float = 0.1
     position_weight: float = 0.75
     gripper_weight: float = 0.25
+    # "camera": positions enter and leave in the first camera frame (the release). "hand": they enter relative
+    # to the current hand (the midpoint of the last history action's tips) and the output is moved back, so
+    # the policy is exactly translation-equivariant (a CPU-sized model learns it in far fewer steps)
+    frame: str = "camera"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -58,10 +62,17 @@ class PointPolicy(nn.Module):
         if points.shape[1] != self.cfg.points or history.shape[1] != self.cfg.history:
             raise ValueError(f"policy built for {self.cfg.points} points and history {self.cfg.history}, "
                              f"got {tuple(points.shape)} and {tuple(history.shape)}")
+        if self.cfg.frame == "hand":
+            o = 0.5 * (history[:, -1, 0:3] + history[:, -1, 3:6])  # (B, 3) the hand now
+            shift = torch.cat([o, o, torch.zeros_like(o[:, :1])], 1)[:, None]  # (B, 1, 7)
+            points, history = points - o[:, None], history - shift
+        elif self.cfg.frame != "camera":
+            raise ValueError(f"policy frame must be 'camera' or 'hand', got {self.cfg.frame!r}")
         tok = torch.cat([self.readout.expand(B, -1, -1), self.point_in(points) + self.point_id,
                          self.action_in(history) + self.step_id], 1)
         z = self.norm(self.trunk(tok))[:, 0]
-        return self.head(z).view(B, self.cfg.chunk, 7)
+        out = self.head(z).view(B, self.cfg.chunk, 7)
+        return out + shift if self.cfg.frame == "hand" else out
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         nll = (pred - target) ** 2 / (2 * self.cfg.sigma ** 2)

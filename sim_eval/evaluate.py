@@ -34,8 +34,8 @@ class ActorSpec:
     run_dir: str = ""
 
     def key(self) -> str:
-        if self.kind == "policy":
-            return "policy:" + json.loads((Path(self.run_dir) / "config.json").read_text())["key"]
+        if self.kind in ("policy", "affordance", "vision"):
+            return f"{self.kind}:" + json.loads((Path(self.run_dir) / "config.json").read_text())["key"]
         return self.kind
 
     def make(self, task: str):
@@ -51,7 +51,27 @@ class ActorSpec:
             torch.set_num_threads(1)
             policy = Policy.load(Path(self.run_dir))
             return lambda scene, p: PolicyActor(policy, task)
-        raise ValueError(f"unknown actor {self.kind!r}: policy or oracle")
+        if self.kind == "affordance":
+            import torch
+
+            from policies.affordance import load_affordance
+
+            from .rollout import AffordanceActor
+
+            torch.set_num_threads(1)
+            model = load_affordance(Path(self.run_dir))
+            return lambda scene, p: AffordanceActor(model, task, p.control.control_hz)
+        if self.kind == "vision":
+            import torch
+
+            from policies.vision import load_vision
+
+            from .rollout import VisionActor
+
+            torch.set_num_threads(1)
+            model = load_vision(Path(self.run_dir))
+            return lambda scene, p: VisionActor(model, task)
+        raise ValueError(f"unknown actor {self.kind!r}: policy, affordance, vision or oracle")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

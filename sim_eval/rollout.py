@@ -69,6 +69,7 @@ class Observation:
     T_world_base: np.ndarray
     points: PhonePoints | None  # the object points in the phone frame
     start_action_cam: np.ndarray  # (7,) the start action (thumb, index, gripper) in the phone frame
+    T_world_tcp0: np.ndarray  # (4, 4) the robot's start
     table_z_base: float = 0.0
 
 
@@ -116,6 +117,81 @@ class PolicyActor:
                                              self.obs.table_z_base)
         self.R_prev = T_base_tcp[:3, :3]
         return self.obs.T_world_base @ T_base_tcp, closed
+
+
+class _ImageAct:
+    """An ImagePolicy behind the point policy's ``act`` (the Agent feeds it the prepared first frame)."""
+
+    def __init__(self, model):
+        self.model, self.cfg = model, model.cfg
+
+    def act(self, image: np.ndarray, history: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            return self.model(torch.as_tensor(np.asarray(image, np.float32)[None]), torch.as_tensor(np.asarray(history, np.float32))[None]
+                              )[0].numpy().astype(np.float64)
+
+
+class VisionActor(PolicyActor):
+    """The image baseline: the first phone frame in place of the object points; the rest as the policy."""
+
+    name = "vision"
+
+    def __init__(self, model, task: str):
+        from policies.inference import Agent
+
+        self.agent = Agent(_ImageAct(model))
+        self.spec = GRASPS[task]
+        self.image_size = model.image
+
+    def reset(self, obs: Observation) -> None:
+        from policies.vision import prepare_image
+
+        self.obs = obs
+        self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
+        self.R_prev = None
+
+
+class AffordanceActor:
+    """The affordance baseline: the predicted grasp and release (thumb + index tips, phone frame), executed
+    open loop: above the grasp, down, close, a straight path to the release, open."""
+
+    name = "affordance"
+
+    def __init__(self, model, task: str, control_hz: float):
+        self.model, self.spec, self.hz = model, GRASPS[task], control_hz
+
+    def reset(self, obs: Observation) -> None:
+        import torch
+
+        from .oracle import Waypoint, interpolate
+
+        with torch.no_grad():
+            gr = self.model(torch.as_tensor(obs.points.points_cam[None], dtype=torch.float32))[0].numpy()
+        T_base_tcp0 = se3.inv(obs.T_world_base) @ obs.T_world_tcp0
+        poses = []
+        R_prev = T_base_tcp0[:3, :3]
+        for tips in gr:
+            tb = se3.apply(obs.T_base_cam, tips.reshape(2, 3)[None].astype(float))[0]
+            T, _ = tcp_from_action(np.r_[tb[0], tb[1], 1.0], self.spec, R_prev, obs.table_z_base)
+            R_prev = T[:3, :3]
+            poses.append(obs.T_world_base @ T)
+        grasp, release = poses
+        pre = grasp.copy()
+        pre[:3, 3] -= 0.08 * grasp[:3, 2]  # back along the approach
+        wps = [Waypoint(pre, False, 1.5), Waypoint(grasp, False, 1.0), Waypoint(grasp, True, 0.6),
+               Waypoint(release, True, 2.5), Waypoint(release, False, 0.5)]
+        self.cmds = interpolate(obs.T_world_tcp0, False, wps, self.hz)
+        self.i = 0
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
+        self.i += 1
+        return cmd
+
+    def horizon(self) -> int:
+        return len(self.cmds)
 
 
 def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
@@ -172,7 +248,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         pts = mono_depth_points(rgb, depth, cam, labels_file, prompt, tags, scene.seed)
     else:
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
-    return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam)
+    return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam, scene.T_world_tcp())
 
 
 def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels_file: Path,

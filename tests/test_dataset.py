@@ -86,3 +86,37 @@ def test_editing_the_labels_invalidates_correspondence_and_nothing_before_it(tmp
     after = fingerprints()
     assert after["correspondence"] != before["correspondence"]
     assert after["ingest"] == before["ingest"] and after["hand_fusion"] == before["hand_fusion"]
+
+
+def test_variant_dags_publish_their_own_store_reusing_the_cache(project):
+    """The ablations' point sources: a variant DAG replaces triangulate, reuses every upstream cache entry
+    and publishes into its own store; the main store is untouched."""
+    main = project / "datasets" / "bread" / "dataset.zarr"
+    _run(project)
+    before = read_store(main)[0]["content_key"]
+    m = _run(project, "--dag", "stages.dag:build_privileged", "--store", "dataset_privileged.zarr")
+    assert not m["stages"]["ingest"]["computed"] and not m["stages"]["correspondence"]["computed"]
+    assert len(m["stages"]["triangulate"]["computed"]) == N
+    attrs, arrays, _ = read_store(project / "datasets" / "bread" / "dataset_privileged.zarr")
+    assert attrs["report"]["figures"]["triangulation_error_mm"]["max"] < 1e-3  # the true keypoints
+    assert (project / "datasets" / "bread" / "report-dataset_privileged" / "summary.md").exists()
+    assert read_store(main)[0]["content_key"] == before
+    m = _run(project, "--dag", "stages.dag:build_mono", "--store", "dataset_mono.zarr")
+    fig = read_store(project / "datasets" / "bread" / "dataset_mono.zarr")[0]["report"]["figures"]
+    assert 2.0 < fig["triangulation_error_mm"]["median"] < 150.0  # a depth estimate: wrong, but calibrated
+
+
+def test_vision_baseline_reads_first_frames_through_the_provenance(project, tmp_path):
+    from policies.model import PolicyConfig
+    from policies.vision import VisionConfig, first_frames, load_vision, train_vision
+
+    store = project / "datasets" / "bread" / "dataset.zarr"
+    frames = first_frames(store, project / "cache", 32)
+    assert len(frames) >= N - 1 and all(f.shape == (3, 32, 32) and 0 <= f.min() and f.max() <= 1 for f in frames.values())
+    run = train_vision(store, project / "cache", tmp_path, PolicyConfig(width=32, layers=1), VisionConfig(image=32, steps=5, batch=8),
+                       progress=False)
+    m = load_vision(run)
+    import torch
+
+    out = m(torch.as_tensor(np.stack(list(frames.values()))[:2]), torch.zeros(2, 10, 7))
+    assert out.shape == (2, 10, 7)

@@ -11,6 +11,7 @@ command is kept, so the wrist never flips half a turn.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -24,6 +25,9 @@ class GraspSpec:
     approach: str = "down"  # down | forward (towards the object, pitched down by ``pitch_deg``)
     closing: str = "thumb_index"  # thumb_index | across
     pitch_deg: float = 0.0  # forward approach: below the horizontal
+    # the closing axis is the thumb -> index direction turned by this much about the vertical (a retargeting
+    # constant; 0: the demonstrators' pinch axis lies across the object, as the simulated ones' does)
+    closing_yaw_offset_deg: float = 0.0
     pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
     min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
 
@@ -31,10 +35,25 @@ class GraspSpec:
 GRASPS = {
     # the TCP is at the pads' tips; the pads reach 2 cm back from it. A person pinches the slice on its top
     # face (1.6 cm up), a fruit 5 mm above its middle, the oven handle on its bar's axis.
-    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.012),
-    "fruit": GraspSpec("down", "thumb_index", pad_offset_m=0.015),
+    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.022),
+    "fruit": GraspSpec("down", "thumb_index", pad_offset_m=0.025),
     "oven": GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.010, min_height_m=0.06),
 }
+
+
+@lru_cache(maxsize=None)
+def hand_pinch_yaw_offset_deg(closure: float = 0.35, pitch: float = 0.7) -> float:
+    """The angle (deg) that turns the simulated hand's thumb -> index direction, projected on the table, onto
+    its palm's lateral axis (across the fingers), at a closure where the gripper label switches (tips ~5.5 cm
+    apart) and a typical pitch: the retargeting constant between this hand and a parallel gripper."""
+    from .demo import palm_rotation
+    from .hand import HandShape, keypoints_palm
+
+    kp = keypoints_palm(HandShape(1.0), closure)
+    R = palm_rotation(0.0, pitch)
+    v, lateral = R @ (kp[8] - kp[4]), R[:, 0]
+    d = np.degrees(np.arctan2(lateral[1], lateral[0]) - np.arctan2(v[1], v[0]))
+    return float((d + 90.0) % 180.0 - 90.0)  # the closing axis has no sign
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -51,6 +70,10 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     d_h = _unit(np.array([d[0], d[1], 0.0]))
     if not np.any(d_h):
         d_h = np.array([0.0, 1.0, 0.0])
+    if spec.closing_yaw_offset_deg:
+        off = np.radians(spec.closing_yaw_offset_deg)
+        c, s_ = np.cos(off), np.sin(off)
+        d_h = np.array([c * d_h[0] - s_ * d_h[1], s_ * d_h[0] + c * d_h[1], 0.0])
     if spec.approach == "down":
         z = np.array([0.0, 0.0, -1.0])
         y = d_h if spec.closing == "thumb_index" else np.array([-d_h[1], d_h[0], 0.0])
@@ -76,12 +99,13 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
 class ControlParams:
     control_hz: float = 10.0
     ik_iterations: int = 40
-    max_tcp_step_m: float = 0.05  # a command further than this from the last one is approached in steps
+    gripper_wait_s: float = 0.6  # a change of the gripper command blocks the arm this long (fingers travel)
 
 
 class Controller:
     """Drives a ``RobotScene``: ``step(T_world_tcp, closed)`` runs one control period (IK, then the
-    position servos tracking the joint targets, interpolated over the period, with physics)."""
+    position servos tracking the joint targets, interpolated over the period, with physics). A change of the
+    gripper command then blocks for ``gripper_wait_s`` with the arm held (the fingers need that to travel)."""
 
     def __init__(self, scene, params: ControlParams | None = None):
         from .ik import IKParams, PandaIK
@@ -91,6 +115,7 @@ class Controller:
         self.n_sub = max(1, int(round(1.0 / (self.p.control_hz * scene.model.opt.timestep))))
         self.q_cmd = scene.data.qpos[scene.qadr].copy()
         self.ik_error_m = 0.0
+        self.closed = False
 
     def step(self, T_world_tcp: np.ndarray, closed: bool) -> None:
         import mujoco
@@ -98,13 +123,17 @@ class Controller:
         s = self.scene
         q_new, self.ik_error_m = self.ik.solve(T_world_tcp, self.q_cmd, full_q=s.data.qpos.copy())
         q_old = self.q_cmd
-        f_target = 0.0 if closed else FINGER_MAX
-        for k in range(self.n_sub):
+        for k in range(self.n_sub):  # the arm moves first, the gripper keeps its state
             a = (k + 1) / self.n_sub
             s.data.ctrl[s.arm_act] = (1 - a) * q_old + a * q_new
-            s.data.ctrl[s.finger_act] = f_target
+            s.data.ctrl[s.finger_act] = 0.0 if self.closed else FINGER_MAX
             mujoco.mj_step(s.model, s.data)
         self.q_cmd = q_new
+        if closed != self.closed:  # then a blocking gripper action, as on a real arm: the arm held meanwhile
+            s.data.ctrl[s.finger_act] = 0.0 if closed else FINGER_MAX
+            for _ in range(int(round(self.p.gripper_wait_s / s.model.opt.timestep))):
+                mujoco.mj_step(s.model, s.data)
+            self.closed = closed
 
 
 def rest_fingertips(table_height: float) -> tuple[np.ndarray, np.ndarray]:

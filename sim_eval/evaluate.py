@@ -28,7 +28,8 @@ from .rollout import EvalParams
 
 @dataclass(frozen=True)
 class ActorSpec:
-    """What acts: ``policy`` (a trained run folder) or ``oracle`` (scripted, sees the true poses)."""
+    """What acts: ``policy`` (a trained run folder), ``affordance`` / ``vision`` (baselines), ``oracle``
+    (scripted, sees the true poses) or ``replay`` (a demonstration's own labels)."""
 
     kind: str = "policy"
     run_dir: str = ""
@@ -36,6 +37,10 @@ class ActorSpec:
     def key(self) -> str:
         if self.kind in ("policy", "affordance", "vision"):
             return f"{self.kind}:" + json.loads((Path(self.run_dir) / "config.json").read_text())["key"]
+        if self.kind == "replay":  # the labels of the store at run_dir
+            import zarr
+
+            return "replay:" + dict(zarr.open_group(self.run_dir, mode="r").attrs)["content_key"]
         return self.kind
 
     def make(self, task: str):
@@ -100,10 +105,21 @@ def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file
             return r
     from .rollout import run_episode
 
-    factory = actor.make(task)
     try:
+        layout = None
+        if actor.kind == "replay":  # the index-th source demonstration of the store, in its own scene
+            from .replay import ReplayActor, demo_scene, replay_ids
+
+            root = Path(labels_file).parents[2]
+            ids = replay_ids(root, task, index + 1)
+            if index >= len(ids):
+                raise IndexError(f"the store holds {len(ids)} source demonstrations, no replay {index}")
+            layout, acts, T_wc0 = demo_scene(root, task, ids[index])
+            factory = lambda scene, p: ReplayActor(acts, T_wc0, task)  # noqa: E731
+        else:
+            factory = actor.make(task)
         r = run_episode(task, index, p, lambda scene: factory(scene, p), Path(labels_file),
-                        Path(out_dir) / "videos" / f"ep{index:03d}.mp4" if video else None)
+                        Path(out_dir) / "videos" / f"ep{index:03d}.mp4" if video else None, layout=layout)
     except Exception as e:  # one bad episode never stops the evaluation: it fails with its reason
         r = {"task": task, "episode": index, "success": False, "reason": f"error: {type(e).__name__}: {e}",
              "actor": actor.kind}
@@ -294,6 +310,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         p = dataclasses.replace(p, episodes=args.episodes)
     if args.actor == "oracle":
         actor = ActorSpec("oracle")
+    elif args.actor == "replay":
+        actor = ActorSpec("replay", str(root / "datasets" / args.task / "dataset.zarr"))
     else:
         actor = ActorSpec("policy", str(resolve_policy(root, args.task, args.checkpoint, args.train_sets,
                                                        not args.quiet)))
@@ -309,7 +327,8 @@ def add_parser(sub) -> None:
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, default=None, help="default 15")
     p.add_argument("--checkpoint", default=None, help="a run folder of `egozero train` (default: the task's run)")
-    p.add_argument("--actor", default="policy", choices=("policy", "oracle"))
+    p.add_argument("--actor", default="policy", choices=("policy", "oracle", "replay"),
+                   help="replay: the store's demonstrations' own action labels, each in its own scene")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")
     p.add_argument("--train-set", dest="train_sets", action="append", default=[], metavar="train.X=V | policy.X=V")
     p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")

@@ -252,12 +252,16 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
 
 
 def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels_file: Path,
-                video_path: Path | None = None) -> dict:
-    """One episode -> a result dict (success, reason, figures). ``actor_factory(scene) -> actor``."""
+                video_path: Path | None = None, layout=None) -> dict:
+    """One episode -> a result dict (success, reason, figures). ``actor_factory(scene) -> actor``;
+    ``layout``: this scene instead of the evaluation seed's (the replay check)."""
     import mujoco
 
     t0 = time.perf_counter()
-    scene = make_scene(task_name, index, p)
+    if layout is None:
+        scene = make_scene(task_name, index, p)
+    else:
+        scene = RobotScene.build(get_task(task_name), layout, p.scene, int(eval_rng(p.seed, task_name, index).integers(1 << 30)))
     ctrl = Controller(scene, p.control)
     a_world = start_pose(scene, ctrl)
     for _ in range(int(0.3 / scene.model.opt.timestep)):

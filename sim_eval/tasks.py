@@ -117,15 +117,16 @@ class Task:
 
 
 # ---------------------------------------------------------------------------------------------- bread
-# a 10 x 7 cm slice: a parallel gripper (8 cm opening) closes across its width, as a person pinches it
+# a 10 x 5 cm slice (half a slice): a parallel gripper (8 cm opening) closes across its width with +-1.5 cm
+# to spare, which the hand labels' error (1-2 cm, as the paper's) needs
 BREAD = ObjectSpec(
     "bread", "a slice of bread",
-    (Geom("box", (0.05, 0.035, 0.008), (0, 0, 0.008), texture="bread"),
+    (Geom("box", (0.05, 0.025, 0.008), (0, 0, 0.008), texture="bread"),
      # the raised crust along one long edge, as on a real slice: the slice has no rotational symmetry
-     Geom("box", (0.05, 0.0065, 0.0025), (0.0, 0.0285, 0.0185), rgba=(0.42, 0.24, 0.09, 1.0))),
-    {"corner_fl": (-0.05, -0.035, 0.016), "corner_fr": (-0.05, 0.035, 0.016), "corner_bl": (0.05, -0.035, 0.016),
-     "corner_br": (0.05, 0.035, 0.016), "centre": (0.0, 0.0, 0.016), "edge_f": (-0.05, 0.0, 0.016)},
-    radius=0.065,
+     Geom("box", (0.05, 0.0055, 0.0025), (0.0, 0.0195, 0.0185), rgba=(0.42, 0.24, 0.09, 1.0))),
+    {"corner_fl": (-0.05, -0.025, 0.016), "corner_fr": (-0.05, 0.025, 0.016), "corner_bl": (0.05, -0.025, 0.016),
+     "corner_br": (0.05, 0.025, 0.016), "centre": (0.0, 0.0, 0.016), "edge_f": (-0.05, 0.0, 0.016)},
+    radius=0.06,
 )
 PLATE = ObjectSpec(
     "plate", "a plate",
@@ -148,11 +149,18 @@ def _approach_yaw(target_xy, rng) -> float:
     return float(np.arctan2(d[1], d[0]) + rng.normal(0, 0.2))
 
 
-def aligned_yaw(object_yaw: float, natural_yaw: float) -> float:
-    """The finger direction along an object's long (x) axis, of the two, the one nearer the natural approach:
-    the pinch then closes across the object's narrow (y) axis."""
-    k = np.round((natural_yaw - object_yaw) / np.pi)
-    return float(object_yaw + k * np.pi)
+# A pinch's thumb -> index axis is oblique to the hand: the thumb sits nearer the wrist. To close across an
+# object's narrow axis a person turns the hand by this much (the simulated hand's angle between its lateral
+# axis and the thumb -> index direction as the tips close, sim_eval.control.hand_pinch_yaw_offset_deg).
+PINCH_AXIS_YAW = np.radians(-35.0)
+
+
+def aligned_yaw(axis_yaw: float, natural_yaw: float) -> float:
+    """The hand yaw whose pinch (thumb -> index) axis lies across ``axis_yaw`` (the direction the fingers
+    would point along, i.e. the object's long axis, or into a handle), of the two, the one nearer the
+    natural approach."""
+    k = np.round((natural_yaw - axis_yaw) / np.pi)
+    return float(axis_yaw + k * np.pi + PINCH_AXIS_YAW)
 
 
 def _yaw_of(T: np.ndarray) -> float:
@@ -245,7 +253,8 @@ def _oven_layout(rng, h):
 
 def _oven_keyframes(task, layout, rng):
     h0 = handle_world(layout, 0.0)
-    yaw = _approach_yaw(h0[:2], rng)
+    # the fingers point into the door (the oven's +x), the pinch closes around the bar
+    yaw = aligned_yaw(_yaw_of(layout.poses["oven"]), _approach_yaw(h0[:2], rng)) + rng.normal(0, 0.05)
     sp = rng.uniform(0.8, 1.3)
     pitch = rng.uniform(0.2, 0.5)
     final = rng.uniform(1.25, 1.45)
@@ -274,9 +283,10 @@ def _fruit(name, prompt, size):
                       {"top": (0, 0, 2 * size[2])}, radius=max(size[:2]))  # a surface point: the centre is never seen
 
 
-LEMON = _fruit("lemon", "a lemon", (0.04, 0.029, 0.029))
-LIME = _fruit("lime", "a lime", (0.027, 0.027, 0.026))
-TANGERINE = _fruit("tangerine", "a tangerine", (0.033, 0.033, 0.027))
+# small fruit: a parallel gripper with an 8 cm opening takes them across with >= 1.2 cm to spare
+LEMON = _fruit("lemon", "a lemon", (0.035, 0.025, 0.025))
+LIME = _fruit("lime", "a lime", (0.024, 0.024, 0.023))
+TANGERINE = _fruit("tangerine", "a tangerine", (0.028, 0.028, 0.024))
 _BOWL_WALLS = tuple(
     Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture="bowl", euler=(0, 0, a))
     for a in np.linspace(0, 2 * np.pi, 12, endpoint=False))

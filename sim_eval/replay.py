@@ -1,0 +1,77 @@
+"""The replay check: a demonstration's processed action labels (from the store) executed by the robot in a
+scene rebuilt with that demonstration's object poses. It measures the labels, not a policy: no perception,
+no learning. The labels are in the demonstration's first camera frame (as MPS estimated it); the true
+first-camera pose of the recording's ground truth takes them to the world, so label and camera-pose
+errors both count, as they do for the policy trained on them."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import se3
+
+from .control import GRASPS, tcp_from_action
+from .tasks import Layout, get_task
+
+
+def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "dataset.zarr"):
+    """(Layout of the demonstration, its actions (T, 7) in its first camera frame, T_world_cam0 (true))."""
+    import zarr
+
+    from pipeline.cache import CacheStore
+    from stages.quality import ground_truth
+
+    store = root / "datasets" / task / store_name
+    g = zarr.open_group(str(store), mode="r")
+    if episode_id not in g["episodes"]:
+        raise KeyError(f"{store}: no episode {episode_id!r}")
+    ep = g["episodes"][episode_id]
+    actions = np.asarray(ep["actions"][...], float)
+    ep_attrs = dict(ep.attrs)
+    if ep_attrs.get("augmentation", "none") != "none":
+        raise ValueError(f"{store}: {episode_id} is an augmented copy; replay a source demonstration")
+    keys = dict(g.attrs)["episode_keys"][ep_attrs["source_episode"]]
+    ing = CacheStore(root / "cache").open("ingest", keys["ingest"])
+    rec = Path(ing.attrs["recording_path"])
+    found = ground_truth(rec, ing["t_s"], 0.002)
+    if found is None:
+        raise ValueError(f"{rec}: no ground truth, so no scene to rebuild (a simulated recording is needed)")
+    gt, j, demo = found
+    poses = {k: np.array(v) for k, v in demo["object_poses_t0"].items()}
+    return Layout(float(demo["table_height"]), poses, target=demo.get("target")), actions, gt["T_world_cam"][j[0]]
+
+
+class ReplayActor:
+    name = "replay"
+
+    def __init__(self, actions_cam0: np.ndarray, T_world_cam0: np.ndarray, task: str):
+        self.actions, self.T_world_cam0, self.spec = actions_cam0, T_world_cam0, GRASPS[task]
+
+    def reset(self, obs) -> None:
+        self.obs, self.i, self.R_prev = obs, 0, None
+        T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
+        tips = se3.apply(T_base_cam0, np.stack([self.actions[:, :3], self.actions[:, 3:6]], 1))  # (T, 2, 3)
+        self.actions_base = np.concatenate([tips[:, 0], tips[:, 1], self.actions[:, 6:7]], 1)
+
+    def act(self):
+        a = self.actions_base[min(self.i, len(self.actions_base) - 1)]
+        self.i += 1
+        T, closed = tcp_from_action(a, self.spec, self.R_prev, self.obs.table_z_base)
+        self.R_prev = T[:3, :3]
+        return self.obs.T_world_base @ T, closed
+
+    def horizon(self) -> int:
+        return len(self.actions) + 10
+
+
+def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") -> list[str]:
+    import zarr
+
+    g = zarr.open_group(str(root / "datasets" / task / store_name), mode="r")
+    ids = sorted(e for e in g["episodes"] if dict(g["episodes"][e].attrs).get("augmentation", "none") == "none")
+    return ids[:n]
+
+
+__all__ = ["demo_scene", "ReplayActor", "replay_ids", "get_task", "json"]

@@ -27,17 +27,18 @@ class PolicyConfig:
     sigma: float = 0.1
     position_weight: float = 0.75
     gripper_weight: float = 0.25
-    # "camera": positions enter and leave in the first camera frame (the release). "hand": they enter relative
-    # to the current hand (the midpoint of the last history action's tips) and the output is moved back, so
-    # the policy is exactly translation-equivariant (a CPU-sized model learns it in far fewer steps)
-    frame: str = "camera"
+    # "hand" (default here): positions enter relative to the current hand (the midpoint of the last history
+    # action's tips) and the output is moved back, so the policy is exactly translation-equivariant; at 1500
+    # CPU steps it halves the held-out next-action error (2.4 vs 4.5 cm, docs/benchmarks.md). "camera": the
+    # release's absolute first-camera-frame inputs and outputs
+    frame: str = "hand"
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 # the release's GPU recipe (facts.md: 4 layers, 2 heads, 512 wide, dropout 0.1, batch 512, 400k steps)
-RELEASE = PolicyConfig(width=512, layers=4, heads=2, dropout=0.1)
+RELEASE = PolicyConfig(width=512, layers=4, heads=2, dropout=0.1, frame="camera")
 
 
 class PointPolicy(nn.Module):

@@ -70,15 +70,16 @@ def test_temporal_aggregation_matches_a_hand_computed_weighted_mean():
         agg2.action(2)  # consumed
 
 
-def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path):
+@pytest.mark.parametrize("frame", ["hand", "camera"])
+def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path, frame):
     _synthetic_store(tmp_path / "s.zarr")
-    pcfg = PolicyConfig(width=48, layers=2, heads=2, dropout=0.0)
+    pcfg = PolicyConfig(width=48, layers=2, heads=2, dropout=0.0, frame=frame)
     tcfg = TrainConfig(steps=600, batch=64, lr=1e-3, warmup=20, eval_every=200, checkpoint_every=200, val_fraction=0.125,
                        point_noise_prob=0.0)
     run = train(tmp_path / "s.zarr", tmp_path / "runs", pcfg, tcfg, progress=False)
     log = json.loads((run / "losses.json").read_text())
     first, last = np.mean(log["train"][:10]), np.mean(log["train"][-20:])
-    assert last < first / 10, (first, last)
+    assert last < first / 5 and last < 2.0, (first, last)  # the hand frame starts 10x lower
     assert (run / "DONE").exists() and (run / "loss.png").exists()
     assert train(tmp_path / "s.zarr", tmp_path / "runs", pcfg, tcfg, progress=False) == run  # reused
     m1, m2 = load_model(run), load_model(run)
@@ -117,3 +118,14 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch)
     wa = torch.load(run_a / "weights.pt", weights_only=True)
     wb = torch.load(run_b / "weights.pt", weights_only=True)
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+
+
+def test_hand_frame_policy_is_translation_equivariant():
+    torch.manual_seed(0)
+    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand")).eval()
+    p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
+    d = torch.tensor([0.3, -0.2, 0.5])
+    shift = torch.cat([d, d, torch.zeros(1)])
+    with torch.no_grad():
+        a, b = m(p, h), m(p + d, h + shift)
+    assert torch.allclose(b, a + shift, atol=1e-5)

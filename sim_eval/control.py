@@ -28,6 +28,7 @@ class GraspSpec:
     # the closing axis is the thumb -> index direction turned by this much about the vertical (a retargeting
     # constant; 0: the demonstrators' pinch axis lies across the object, as the simulated ones' does)
     closing_yaw_offset_deg: float = 0.0
+    hold_yaw_closed: bool = True  # the orientation set while the gripper was open is kept while it is closed
     pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
     min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
 
@@ -35,7 +36,7 @@ class GraspSpec:
 GRASPS = {
     # the TCP is at the pads' tips; the pads reach 2 cm back from it. A person pinches the slice on its top
     # face (1.6 cm up), a fruit 5 mm above its middle, the oven handle on its bar's axis.
-    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.022),
+    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.030),
     "fruit": GraspSpec("down", "thumb_index", pad_offset_m=0.025),
     "oven": GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.010, min_height_m=0.06),
 }
@@ -62,8 +63,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray | None = None,
-                    table_z: float = 0.0) -> tuple[np.ndarray, bool]:
-    """T_base_tcp (4, 4) and gripper closed? for an action (7,) in the base frame (z = 0 at the table top)."""
+                    table_z: float = 0.0, closed_prev: bool = False) -> tuple[np.ndarray, bool]:
+    """T_base_tcp (4, 4) and gripper closed? for an action (7,) in the base frame (z = 0 at the table top).
+    ``R_prev``, ``closed_prev``: the last command's orientation and gripper (wrist continuity)."""
     thumb, index = np.asarray(action_base[:3], float), np.asarray(action_base[3:6], float)
     mid = 0.5 * (thumb + index)
     d = index - thumb
@@ -88,7 +90,9 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     else:
         raise ValueError(f"grasp approach must be 'down' or 'forward', got {spec.approach!r}")
     R = np.stack([np.cross(y, z), y, z], -1)
-    if R_prev is not None and np.trace(R_prev.T @ R) < np.trace(R_prev.T @ (R @ np.diag([-1.0, -1.0, 1.0]))):
+    if R_prev is not None and closed_prev and spec.hold_yaw_closed:
+        R = R_prev  # closed, the tips are ~1.5 cm apart and their direction is noise: the wrist holds
+    elif R_prev is not None and np.trace(R_prev.T @ R) < np.trace(R_prev.T @ (R @ np.diag([-1.0, -1.0, 1.0]))):
         R = R @ np.diag([-1.0, -1.0, 1.0])  # the same grasp, the closing axis reversed
     p = mid + spec.pad_offset_m * z
     p[2] = max(p[2], table_z + spec.min_height_m)

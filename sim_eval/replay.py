@@ -50,7 +50,7 @@ class ReplayActor:
         self.actions, self.T_world_cam0, self.spec = actions_cam0, T_world_cam0, GRASPS[task]
 
     def reset(self, obs) -> None:
-        self.obs, self.i, self.R_prev = obs, 0, None
+        self.obs, self.i, self.R_prev, self.closed_prev = obs, 0, None, False
         T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
         tips = se3.apply(T_base_cam0, np.stack([self.actions[:, :3], self.actions[:, 3:6]], 1))  # (T, 2, 3)
         self.actions_base = np.concatenate([tips[:, 0], tips[:, 1], self.actions[:, 6:7]], 1)
@@ -58,8 +58,8 @@ class ReplayActor:
     def act(self):
         a = self.actions_base[min(self.i, len(self.actions_base) - 1)]
         self.i += 1
-        T, closed = tcp_from_action(a, self.spec, self.R_prev, self.obs.table_z_base)
-        self.R_prev = T[:3, :3]
+        T, closed = tcp_from_action(a, self.spec, self.R_prev, self.obs.table_z_base, self.closed_prev)
+        self.R_prev, self.closed_prev = T[:3, :3], closed
         return self.obs.T_world_base @ T, closed
 
     def horizon(self) -> int:

@@ -108,14 +108,14 @@ class PolicyActor:
     def reset(self, obs: Observation) -> None:
         self.obs = obs
         self.agent.reset(obs.points.points_cam, obs.start_action_cam)
-        self.R_prev = None
+        self.R_prev, self.closed_prev = None, False
 
     def act(self) -> tuple[np.ndarray, bool]:
         a = self.agent.step()
         tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
         T_base_tcp, closed = tcp_from_action(np.concatenate([tips[0], tips[1], a[6:7]]), self.spec, self.R_prev,
-                                             self.obs.table_z_base)
-        self.R_prev = T_base_tcp[:3, :3]
+                                             self.obs.table_z_base, self.closed_prev)
+        self.R_prev, self.closed_prev = T_base_tcp[:3, :3], closed
         return self.obs.T_world_base @ T_base_tcp, closed
 
 
@@ -150,7 +150,7 @@ class VisionActor(PolicyActor):
 
         self.obs = obs
         self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
-        self.R_prev = None
+        self.R_prev, self.closed_prev = None, False
 
 
 class AffordanceActor:

@@ -33,7 +33,10 @@ FIGURES = [("correspondence_error_px", "correspondence error (px)"), ("tracking_
 
 
 def _stats(vals: list[float | None]) -> dict[str, float] | None:
-    v = np.array([x for x in vals if x is not None and np.isfinite(x)], float)
+    # a figure that does not apply (the variants' reprojection error) is stored as NaN, which JSON attributes
+    # carry as the string "NaN": only finite numbers count
+    v = np.array([x for x in vals if isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)],
+                 float)
     if not len(v):
         return None
     return {"median": float(np.median(v)), "mean": float(v.mean()), "p90": float(np.percentile(v, 90)),

@@ -27,24 +27,24 @@ from .model import PointPolicy, PolicyConfig
 
 @dataclass(frozen=True)
 class VisionConfig:
-    image: int = 96
-    steps: int = 2000
-    batch: int = 64
+    image: int = 64  # sized for a 2-core CPU: ~0.1 s per step
+    steps: int = 600
+    batch: int = 32
     lr: float = 5e-4
     seed: int = 0
     threads: int = 2
 
 
 class ImagePolicy(PointPolicy):
-    """A CNN (4 stride-2 convolutions) -> 6 x 6 feature tokens + a learned position embedding, then the point
+    """A CNN (4 stride-2 convolutions) -> (image / 16)^2 feature tokens + a learned position embedding, then the point
     policy's history tokens, readout, trunk and head."""
 
     def __init__(self, cfg: PolicyConfig, image: int):
         super().__init__(dataclasses.replace(cfg, points=1))
         d = cfg.width
         self.image = image
-        self.cnn = nn.Sequential(nn.Conv2d(3, 32, 5, 2, 2), nn.GELU(), nn.Conv2d(32, 64, 3, 2, 1), nn.GELU(),
-                                 nn.Conv2d(64, 64, 3, 2, 1), nn.GELU(), nn.Conv2d(64, d, 3, 2, 1))
+        self.cnn = nn.Sequential(nn.Conv2d(3, 16, 5, 2, 2), nn.GELU(), nn.Conv2d(16, 32, 3, 2, 1), nn.GELU(),
+                                 nn.Conv2d(32, 32, 3, 2, 1), nn.GELU(), nn.Conv2d(32, d, 3, 2, 1))
         n = (image // 16) ** 2
         self.pix_id = nn.Parameter(torch.randn(n, d) * 0.02)
 

@@ -68,8 +68,8 @@ def panda_actuators() -> str:
     acts = [f'<position name="act{i}" joint="joint{i}" kp="{kp}" kv="{kp / 10}" ctrlrange="{lo} {hi}" '
             f'forcerange="{-t} {t}"/>'
             for i, (kp, (lo, hi), t) in enumerate(zip(KP, JOINT_LIMITS, TORQUE_LIMITS), start=1)]
-    acts.append(f'<position name="act_left_finger" joint="left_finger_joint" kp="1500" kv="40" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
-    acts.append(f'<position name="act_right_finger" joint="right_finger_joint" kp="1500" kv="40" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
+    acts.append(f'<position name="act_left_finger" joint="left_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
+    acts.append(f'<position name="act_right_finger" joint="right_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
     return "<actuator>" + "\n".join(acts) + "</actuator>"
 
 

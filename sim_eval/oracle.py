@@ -82,9 +82,9 @@ def plan(scene, T_world_tcp0: np.ndarray) -> list[Waypoint]:
         h0 = handle(0.0)
         wps = [Waypoint(se3.make_T(R, h0 - 0.10 * a), False, 1.5), Waypoint(se3.make_T(R, h0 + 0.010 * a), False, 1.0),
                Waypoint(se3.make_T(R, h0 + 0.010 * a), True, 0.6)]
-        for ang in np.radians([10, 20, 30, 40, 50, 60]):
+        for ang in np.radians([10, 20, 30, 40]):
             wps.append(Waypoint(se3.make_T(R, handle(ang) + 0.010 * a), True, 0.5))
-        p = handle(np.radians(60)) + 0.010 * a
+        p = handle(np.radians(40)) + 0.010 * a
         wps += [Waypoint(se3.make_T(R, p), False, 0.5), Waypoint(se3.make_T(R, p - 0.08 * a + [0, 0, 0.05]), False, 0.8)]
         return wps
     raise ValueError(f"no oracle for task {task.name!r}")

@@ -120,9 +120,10 @@ def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file
             factory = actor.make(task)
         r = run_episode(task, index, p, lambda scene: factory(scene, p), Path(labels_file),
                         Path(out_dir) / "videos" / f"ep{index:03d}.mp4" if video else None, layout=layout)
-    except Exception as e:  # one bad episode never stops the evaluation: it fails with its reason
-        r = {"task": task, "episode": index, "success": False, "reason": f"error: {type(e).__name__}: {e}",
-             "actor": actor.kind}
+    except Exception as e:  # one bad episode never stops the evaluation: it fails with its reason, and is
+        # not cached (a rerun tries it again)
+        return {"task": task, "episode": index, "success": False, "reason": f"error: {type(e).__name__}: {e}",
+                "actor": actor.kind}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(r))

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from pipeline import se3
 
 from .control import GRASPS
-from .tasks import HANDLE_LOCAL, door_T, get_task
+from .tasks import HANDLE_LOCAL, door_T
 
 
 @dataclass(frozen=True)
@@ -105,5 +105,3 @@ def interpolate(T_start: np.ndarray, closed0: bool, waypoints: list[Waypoint], c
         T_prev = w.T_world_tcp
     return out
 
-
-__all__ = ["Waypoint", "plan", "interpolate", "get_task"]

@@ -5,7 +5,6 @@ first-camera pose of the recording's ground truth takes them to the world, so la
 errors both count, as they do for the policy trained on them."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,7 @@ import numpy as np
 from pipeline import se3
 
 from .control import GRASPS, tcp_from_action
-from .tasks import Layout, get_task
+from .tasks import Layout
 
 
 def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "dataset.zarr"):
@@ -73,5 +72,3 @@ def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") 
     ids = sorted(e for e in g["episodes"] if dict(g["episodes"][e].attrs).get("augmentation", "none") == "none")
     return ids[:n]
 
-
-__all__ = ["demo_scene", "ReplayActor", "replay_ids", "get_task", "json"]

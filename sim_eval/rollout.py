@@ -14,7 +14,7 @@ start action) and ``OracleActor`` (scripted, sees the true poses).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +73,21 @@ class Observation:
     table_z_base: float = 0.0
 
 
-class OracleActor:
+class _ScriptedActor:
+    """An actor that plays a precomputed list of (T_world_tcp, closed) commands, one per control step."""
+
+    cmds: list[tuple[np.ndarray, bool]]
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
+        self.i += 1
+        return cmd
+
+    def horizon(self) -> int:
+        return len(self.cmds)
+
+
+class OracleActor(_ScriptedActor):
     name = "oracle"
 
     def __init__(self, scene: RobotScene, control_hz: float):
@@ -84,14 +98,6 @@ class OracleActor:
 
     def reset(self, obs: Observation) -> None:
         self.i = 0
-
-    def act(self) -> tuple[np.ndarray, bool]:
-        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
-        self.i += 1
-        return cmd
-
-    def horizon(self) -> int:
-        return len(self.cmds)
 
 
 class PolicyActor:
@@ -153,7 +159,7 @@ class VisionActor(PolicyActor):
         self.R_prev, self.closed_prev = None, False
 
 
-class AffordanceActor:
+class AffordanceActor(_ScriptedActor):
     """The affordance baseline: the predicted grasp and release (thumb + index tips, phone frame), executed
     open loop: above the grasp, down, close, a straight path to the release, open."""
 
@@ -185,14 +191,6 @@ class AffordanceActor:
         self.cmds = interpolate(obs.T_world_tcp0, False, wps, self.hz)
         self.i = 0
 
-    def act(self) -> tuple[np.ndarray, bool]:
-        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
-        self.i += 1
-        return cmd
-
-    def horizon(self) -> int:
-        return len(self.cmds)
-
 
 def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
     """Move the robot to the start (the TCP at the mean demonstration start); the start action (7,), world."""
@@ -222,8 +220,6 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     T_world_cam = scene.T_world_base @ T_base_cam
     tips_cam = se3.apply(se3.inv(T_world_cam), np.stack([a_world[:3], a_world[3:6]])[None])[0]
     start_cam = np.concatenate([tips_cam[0], tips_cam[1], a_world[6:]])
-    from .perception import _object_order  # noqa: F401 - names are the labels' output names
-
     prompt = None
     if scene.task.name == "fruit":
         from .tasks import prompt as task_prompt
@@ -324,7 +320,3 @@ def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
         for f in frames:
             w.append_data(f)
     tmp.replace(path)
-
-
-def params_dict(p: EvalParams) -> dict:
-    return asdict(p)

@@ -114,3 +114,13 @@ def test_eval_sets_reach_nested_parameters():
     assert p.scene.phone_eye == (-0.4, -0.3, 0.5)
     with pytest.raises(ValueError, match="no field"):
         params_from_sets(["scene.nope=1"])
+
+
+def test_demonstrator_pinch_turn_matches_the_hand_model():
+    """The scripted human turns its hand by PINCH_AXIS_YAW so its pinch axis lies across the object; the
+    constant must be the simulated hand's own obliquity (else the robot's closing axis, the thumb -> index
+    direction, would cross the slice at an angle)."""
+    from sim_eval.control import hand_pinch_yaw_offset_deg
+    from sim_eval.tasks import PINCH_AXIS_YAW
+
+    assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0

@@ -149,5 +149,5 @@ def rest_fingertips(table_height: float) -> tuple[np.ndarray, np.ndarray]:
     shape = HandShape(1.0)
     R = palm_rotation(REST_YAW, REST_PITCH)
     p = np.add(REST_POS, (0.0, 0.0, table_height))
-    kp = keypoints_palm(shape, 0.0) @ R.T + (p - R @ pinch_midpoint_palm(shape))
+    kp = keypoints_palm(shape, 0.0) @ R.T + (p - R @ pinch_midpoint_palm(shape, 0.0))
     return kp[4].copy(), kp[8].copy()

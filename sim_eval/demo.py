@@ -41,7 +41,6 @@ class Demonstrator:
     def __init__(self, task: Task, layout: Layout, rng: np.random.Generator, start_delay: float):
         self.task, self.layout = task, layout
         self.shape = HandShape(float(rng.uniform(0.88, 1.12)))
-        self.pinch = pinch_midpoint_palm(self.shape)
         kfs = task.keyframes(task, layout, rng)
         h = layout.table_height
         # the hand starts raised above the near middle of the workspace, open: where the robot starts
@@ -100,7 +99,9 @@ class Demonstrator:
     def state(self, t: float) -> HandState:
         T_pinch, closure = self.pinch_pose(t)
         R = T_pinch[:3, :3]
-        T_palm = make_T(R, T_pinch[:3, 3] - R @ self.pinch)
+        # a person centres the grip on the object: the tips' midpoint at the current aperture follows the
+        # pinch trajectory, so closing the hand on the object does not shift the pinch sideways
+        T_palm = make_T(R, T_pinch[:3, 3] - R @ pinch_midpoint_palm(self.shape, closure))
         kp = keypoints_palm(self.shape, closure) @ R.T + T_palm[:3, 3]
         door = self._door(t)
         poses = dict(self.layout.poses)

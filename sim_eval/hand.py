@@ -59,7 +59,7 @@ def keypoints_palm(shape: HandShape, closure: float) -> np.ndarray:
     return kp
 
 
-def pinch_midpoint_palm(shape: HandShape) -> np.ndarray:
-    """Where thumb and index tips meet at full closure, in the palm frame (3,)."""
-    kp = keypoints_palm(shape, 1.0)
+def pinch_midpoint_palm(shape: HandShape, closure: float = 1.0) -> np.ndarray:
+    """The midpoint of the thumb and index tips at ``closure`` (default: where they meet), palm frame (3,)."""
+    kp = keypoints_palm(shape, closure)
     return 0.5 * (kp[4] + kp[8])

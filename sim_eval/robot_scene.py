@@ -103,8 +103,9 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
     for o in task.objects:
         T = layout.poses[o.name]
         if o.movable:
+            # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
             geoms = "".join(_geom(g, f"{o.name}_g{i}", materials, DENSITY.get(o.name, 500.0),
-                                  'friction="1.0 0.01 0.001" condim="4"') for i, g in enumerate(o.geoms))
+                                  'friction="1.0 0.01 0.002" condim="6"') for i, g in enumerate(o.geoms))
             bodies.append(f'<body name="{o.name}" {_pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}</body>')
         else:
             geoms = "".join(_geom(g, f"{o.name}_g{i}", materials) for i, g in enumerate(o.geoms))

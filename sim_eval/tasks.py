@@ -89,6 +89,13 @@ class Keyframe:
     door: float | None = None  # oven door angle at the end of the segment
 
 
+# The hand arrives open (its widest aperture, 7.8-9.9 cm between the tips for the hands drawn) and closes only
+# there: a person's grip aperture peaks near the object and shuts on contact, so the thumb-index distance
+# crosses the gripper label's 7 cm during the closing, not during the reach (at 0.2, the earlier value,
+# a small hand's tips were 6.1 cm apart in mid-air and the label closed up to 9 cm above the object).
+PREGRASP_CLOSURE = 0.0
+
+
 def _place(rng: np.random.Generator, n: int, radii: list[float], box=((-0.12, 0.14), (-0.24, 0.24)),
            min_gap: float = 0.03, tries: int = 500) -> list[tuple[float, float]]:
     for _ in range(tries):
@@ -177,8 +184,8 @@ def _pick_place_keyframes(pick: np.ndarray, place: np.ndarray, obj: str, rng, li
     sp = rng.uniform(0.8, 1.3)  # speed of this person
     above = pick + [0, 0, 0.08 + rng.uniform(0, 0.05)]
     return [
-        Keyframe(rng.uniform(1.0, 1.6) * sp, tuple(above), yaw, pitch, 0.1),
-        Keyframe(rng.uniform(0.6, 0.9) * sp, tuple(pick + [0, 0, grasp_h]), yaw, pitch, 0.2),
+        Keyframe(rng.uniform(1.0, 1.6) * sp, tuple(above), yaw, pitch, PREGRASP_CLOSURE),
+        Keyframe(rng.uniform(0.6, 0.9) * sp, tuple(pick + [0, 0, grasp_h]), yaw, pitch, PREGRASP_CLOSURE),
         Keyframe(rng.uniform(0.3, 0.45), tuple(pick + [0, 0, grasp_h]), yaw, pitch, 1.0),
         Keyframe(rng.uniform(0.6, 0.9) * sp, tuple(pick + [0, 0, lift]), yaw, pitch, 1.0, attach=obj),
         Keyframe(rng.uniform(0.8, 1.2) * sp, tuple(place + [0, 0, lift]), yaw2, pitch, 1.0, attach=obj),
@@ -259,8 +266,9 @@ def _oven_keyframes(task, layout, rng):
     pitch = rng.uniform(0.2, 0.5)
     final = rng.uniform(1.25, 1.45)
     return [
-        Keyframe(rng.uniform(1.0, 1.6) * sp, tuple(h0 + [-0.10, rng.normal(0, 0.03), 0.04]), yaw, pitch, 0.1),
-        Keyframe(rng.uniform(0.5, 0.8) * sp, tuple(h0), yaw, pitch, 0.2),
+        Keyframe(rng.uniform(1.0, 1.6) * sp, tuple(h0 + [-0.10, rng.normal(0, 0.03), 0.04]), yaw, pitch,
+                 PREGRASP_CLOSURE),
+        Keyframe(rng.uniform(0.5, 0.8) * sp, tuple(h0), yaw, pitch, PREGRASP_CLOSURE),
         Keyframe(rng.uniform(0.3, 0.45), tuple(h0), yaw, pitch, 1.0),
         Keyframe(rng.uniform(1.2, 1.8) * sp, None, yaw, pitch + 0.6, 1.0, attach="oven_door", door=final),
         Keyframe(rng.uniform(0.3, 0.45), None, yaw, pitch + 0.6, 0.1, door=final),

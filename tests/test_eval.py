@@ -124,3 +124,49 @@ def test_demonstrator_pinch_turn_matches_the_hand_model():
     from sim_eval.tasks import PINCH_AXIS_YAW
 
     assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0
+
+
+def _true_tip_actions(task_name: str, seed: int):
+    """A freshly scripted demonstration on its own layout: (layout, demo, true tip actions (T, 7), world)."""
+    import copy
+
+    from pipeline.hands import INDEX_TIP, THUMB_TIP
+    from sim_eval.demo import Demonstrator
+    from sim_eval.tasks import get_task
+    from stages.actions import ActionParams, gripper_from_distance
+
+    rng = np.random.default_rng(seed)
+    task = get_task(task_name)
+    layout = task.sample_layout(rng, float(rng.choice(task.table_heights)))
+    demo = Demonstrator(task, copy.deepcopy(layout), rng, start_delay=0.5)
+    t = np.arange(0.0, demo.duration, 1 / 15)
+    kp = np.stack([demo.state(x).kp_world for x in t])
+    thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
+    grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), 15.0, ActionParams())
+    return layout, demo, t, np.c_[thumb, index, grip]
+
+
+@pytest.mark.parametrize("task_name", ["bread", "oven", "fruit"])
+def test_the_gripper_label_closes_where_the_human_grasps(task_name):
+    """The scripted hand arrives open and closes on the object with its grip centred: the label's first closed
+    frame has the tips' midpoint within 1 cm of the grasp point (a label closing in mid-air, or a pinch
+    sliding sideways as the hand shuts, makes a robot that copies the label close beside the object)."""
+    for seed in range(6):
+        _, demo, t, act = _true_tip_actions(task_name, 100 + seed)
+        first = int(np.argmax(act[:, 6] > 0))
+        assert act[first, 6] > 0
+        grasp = demo.pinch_pose(demo.t_grasp)[0][:3, 3]
+        mid = 0.5 * (act[first, :3] + act[first, 3:6])
+        assert np.linalg.norm(mid - grasp) < 0.01, (task_name, seed, np.linalg.norm(mid - grasp))
+
+
+def test_the_robot_copying_the_true_human_fingertips_succeeds():
+    """Retargeting check with perfect labels: the true fingertips of a scripted bread demonstration, through
+    the same TCP mapping and blocking gripper as the policy, move the slice onto the plate in physics."""
+    from sim_eval.replay import ReplayActor
+    from sim_eval.rollout import EvalParams, run_episode
+
+    layout, _, _, act = _true_tip_actions("bread", 1000)
+    r = run_episode("bread", 0, EvalParams(video_episodes=0), lambda s: ReplayActor(act, np.eye(4), "bread"),
+                    ROOT / "datasets/bread/labels.json", layout=layout)
+    assert r["success"], r["reason"]

@@ -12,7 +12,7 @@ from pipeline.se3 import look_at, make_T
 from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
 from .tasks import Keyframe, Layout, Task, door_T, handle_world
 
-REST_POS = (-0.08, -0.10, 0.28)  # world, z above the table top: the mean start of every demonstration
+REST_POS = (-0.22, -0.28, 0.28)  # world, z above the table top: the mean start of every demonstration
 REST_YAW, REST_PITCH = 0.25, 0.3
 R_BASE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # palm axes in world: fingers +x, palm down
 

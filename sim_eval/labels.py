@@ -36,6 +36,9 @@ GROUPS = {
               "bowl": ["bowl/centre", "bowl/rim_n", "bowl/rim_s", "bowl/rim_e", "bowl/rim_w"]},
 }
 PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
+# a part whose region is its surface's outline (object frame), not the hull of its points: the oven's top
+# points sit inside its corners, and their hull would leave the matcher a third of the top
+PART_OUTLINES = {"oven_top": ("oven", [(sx * 0.16, sy * 0.20, 0.28) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))])}
 
 
 def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
@@ -105,6 +108,11 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
         if g in spec_names:
             sil = silhouette_world(spec.spec(g), poses[g])
             q, ok = cam.project(se3.apply(se3.inv(gt["T_world_cam"][0]), sil[None])[0])
+            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
+        elif g in PART_OUTLINES:
+            obj, outline = PART_OUTLINES[g]
+            T_cam_obj = se3.inv(gt["T_world_cam"][0]) @ poses[obj]
+            q, ok = cam.project(se3.apply(T_cam_obj, np.array(outline, float)[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif len(pts) >= 3:
             hull = cv2.convexHull(np.array([lut[p] for p in pts]).astype(np.float32))[:, 0]

@@ -222,6 +222,7 @@ BREAD_TASK = Task("bread", (BREAD, PLATE), (0.72, 0.76, 0.80), _bread_layout, _b
 
 # ---------------------------------------------------------------------------------------------- oven
 _OV = dict(dx=0.16, dy=0.20, dz=0.13)  # half sizes of the body
+_TOP_INSET = 0.025
 OVEN = ObjectSpec(
     "oven", "a toaster oven",
     (Geom("box", (_OV["dx"], _OV["dy"], _OV["dz"]), (0, 0, _OV["dz"] + 0.02), texture="oven"),
@@ -231,8 +232,12 @@ OVEN = ObjectSpec(
      Geom("box", (0.02, 0.02, 0.01), (0.12, -0.15, 0.01), rgba=(0.2, 0.2, 0.2, 1)),
      Geom("box", (0.02, 0.02, 0.01), (-0.12, 0.15, 0.01), rgba=(0.2, 0.2, 0.2, 1)),
      Geom("box", (0.02, 0.02, 0.01), (-0.12, -0.15, 0.01), rgba=(0.2, 0.2, 0.2, 1))),
-    {"top_fl": (-_OV["dx"], -_OV["dy"], 0.28), "top_fr": (-_OV["dx"], _OV["dy"], 0.28),
-     "top_bl": (_OV["dx"], -_OV["dy"], 0.28), "knob": (-_OV["dx"] - 0.012, _OV["dy"] - 0.04, 0.2)},
+    # the top's points sit 2.5 cm inside its corners: a corner's patch is half wall behind it, which moves with
+    # parallax, and the tracker lost the back corner in most demonstrations
+    {"top_fl": (-_OV["dx"] + _TOP_INSET, -_OV["dy"] + _TOP_INSET, 0.28),
+     "top_fr": (-_OV["dx"] + _TOP_INSET, _OV["dy"] - _TOP_INSET, 0.28),
+     "top_bl": (_OV["dx"] - _TOP_INSET, -_OV["dy"] + _TOP_INSET, 0.28),
+     "knob": (-_OV["dx"] - 0.012, _OV["dy"] - 0.04, 0.2)},
     movable=False,
     # door frame: origin on the hinge line (front-bottom edge), +z up the closed door, +x out of it
     door=(Geom("box", (0.008, 0.14, 0.10), (-0.008, -0.04, 0.10), texture="oven_door"),

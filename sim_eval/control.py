@@ -17,7 +17,7 @@ import numpy as np
 
 from pipeline import se3
 
-from .franka import FINGER_MAX
+from .franka import FINGER_CLOSED_CMD, FINGER_MAX
 
 
 @dataclass(frozen=True)
@@ -130,11 +130,11 @@ class Controller:
         for k in range(self.n_sub):  # the arm moves first, the gripper keeps its state
             a = (k + 1) / self.n_sub
             s.data.ctrl[s.arm_act] = (1 - a) * q_old + a * q_new
-            s.data.ctrl[s.finger_act] = 0.0 if self.closed else FINGER_MAX
+            s.data.ctrl[s.finger_act] = FINGER_CLOSED_CMD if self.closed else FINGER_MAX
             mujoco.mj_step(s.model, s.data)
         self.q_cmd = q_new
         if closed != self.closed:  # then a blocking gripper action, as on a real arm: the arm held meanwhile
-            s.data.ctrl[s.finger_act] = 0.0 if closed else FINGER_MAX
+            s.data.ctrl[s.finger_act] = FINGER_CLOSED_CMD if closed else FINGER_MAX
             for _ in range(int(round(self.p.gripper_wait_s / s.model.opt.timestep))):
                 mujoco.mj_step(s.model, s.data)
             self.closed = closed

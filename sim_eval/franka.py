@@ -26,6 +26,9 @@ TORQUE_LIMITS = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
 KP = [4500, 4500, 3500, 3500, 2000, 2000, 2000]
 HOME = [0.0, 0.0, 0.0, -1.5708, 0.0, 1.5708, -0.7853]
 FINGER_MAX = 0.04
+# the closed command lies past the closed limit: the position servo then squeezes with kp * (gap + 0.03) N,
+# 9-20 N per finger on the objects here (a grasp, not a position: the Franka Hand holds up to 70 N)
+FINGER_CLOSED_CMD = -0.03
 JOINTS = [f"joint{i}" for i in range(1, 8)]
 
 
@@ -68,8 +71,8 @@ def panda_actuators() -> str:
     acts = [f'<position name="act{i}" joint="joint{i}" kp="{kp}" kv="{kp / 10}" ctrlrange="{lo} {hi}" '
             f'forcerange="{-t} {t}"/>'
             for i, (kp, (lo, hi), t) in enumerate(zip(KP, JOINT_LIMITS, TORQUE_LIMITS), start=1)]
-    acts.append(f'<position name="act_left_finger" joint="left_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
-    acts.append(f'<position name="act_right_finger" joint="right_finger_joint" kp="300" kv="30" ctrlrange="0 {FINGER_MAX}" forcerange="-40 40"/>')
+    acts.append(f'<position name="act_left_finger" joint="left_finger_joint" kp="300" kv="30" ctrlrange="{FINGER_CLOSED_CMD} {FINGER_MAX}" forcerange="-40 40"/>')
+    acts.append(f'<position name="act_right_finger" joint="right_finger_joint" kp="300" kv="30" ctrlrange="{FINGER_CLOSED_CMD} {FINGER_MAX}" forcerange="-40 40"/>')
     return "<actuator>" + "\n".join(acts) + "</actuator>"
 
 

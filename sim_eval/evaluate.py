@@ -188,13 +188,14 @@ def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: 
     return {"task": task, "actor": actor.kind, "checkpoint": actor.run_dir or None, "key": key,
             "successes": k, "episodes": n, "success_rate": k / max(n, 1), "wilson95": [lo, hi],
             "failure_reasons": dict(fails.most_common()),
+            "failure_phases": dict(Counter(e.get("phase", "unknown") for e in eps if not e["success"]).most_common()),
             "point_error_mm_median": float(np.median([e["point_error_mm_median"] for e in per])) if per else None,
             "calibration_mm_max": float(max(e["calibration"]["position_mm"] for e in per)) if per else None,
             "calibration_deg_max": float(max(e["calibration"]["rotation_deg"] for e in per)) if per else None,
             "control_steps_per_s_median": float(np.median(sps)) if sps else None,
             "wall_s": round(wall, 1), "episodes_computed": computed,
             "params": dataclasses.asdict(p),
-            "per_episode": [{k2: e.get(k2) for k2 in ("episode", "success", "reason", "target", "table_height",
+            "per_episode": [{k2: e.get(k2) for k2 in ("episode", "success", "reason", "phase", "target", "table_height",
                                                        "point_error_mm_median", "steps", "video")} for e in eps]}
 
 
@@ -211,6 +212,8 @@ def markdown(r: dict) -> str:
              "| task | actor | successes | rate | Wilson 95 % |", "|---|---|---|---|---|",
              f"| {r['task']} | {r['actor']} | {r['successes']}/{r['episodes']} | {100 * r['success_rate']:.0f} % | "
              f"{100 * lo:.0f}-{100 * hi:.0f} % |", ""]
+    if r.get("failure_phases"):
+        lines += ["Where the failures stopped:", ""] + [f"- {k}: {v}" for k, v in r["failure_phases"].items()] + [""]
     if r["failure_reasons"]:
         lines += ["Failure reasons:", ""] + [f"- {k}: {v}" for k, v in r["failure_reasons"].items()] + [""]
     if r["point_error_mm_median"] is not None:
@@ -219,10 +222,10 @@ def markdown(r: dict) -> str:
                      f"{r['calibration_mm_max']:.1f} mm / {r['calibration_deg_max']:.2f} deg from the true phone pose.")
     if r["control_steps_per_s_median"]:
         lines.append(f"Control: {r['control_steps_per_s_median']:.0f} control steps/s (IK + physics), median over episodes.")
-    lines += ["", "| episode | success | reason | point error (mm) |", "|---|---|---|---|"]
+    lines += ["", "| episode | success | phase | reason | point error (mm) |", "|---|---|---|---|---|"]
     for e in r["per_episode"]:
         pe = e.get("point_error_mm_median")
-        lines.append(f"| {e['episode']} | {'yes' if e['success'] else 'no'} | {e['reason']} | "
+        lines.append(f"| {e['episode']} | {'yes' if e['success'] else 'no'} | {e.get('phase') or ''} | {e['reason']} | "
                      f"{'' if pe is None else f'{pe:.1f}'} |")
     return "\n".join(lines) + "\n"
 

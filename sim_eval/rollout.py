@@ -280,6 +280,9 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         renderer = mujoco.Renderer(scene.model, vh, vw)
     ik_err, t_ctrl = [], 0.0
     tcp_path = []
+    moved = _moved_object(scene)
+    z0 = scene.data.body(moved).xpos[2] if moved else 0.0
+    rise, door_max, ever_closed = 0.0, 0.0, False
     for step in range(horizon):
         tc = time.perf_counter()
         T_cmd, closed = actor.act()
@@ -288,6 +291,11 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         ctrl.step(T_cmd, closed)
         t_ctrl += time.perf_counter() - tc
         ik_err.append(ctrl.ik_error_m)
+        ever_closed |= bool(closed)
+        if moved:
+            rise = max(rise, float(scene.data.body(moved).xpos[2] - z0))
+        else:
+            door_max = max(door_max, scene.door_angle())
         tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())
         if renderer is not None:
             renderer.update_scene(scene.data, camera="phone")
@@ -295,12 +303,15 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     for _ in range(int(p.settle_s / scene.model.opt.timestep)):
         mujoco.mj_step(scene.model, scene.data)
     ok, reason = scene.success()
+    phase = _phase(ok, ever_closed, rise, door_max, moved)
     if renderer is not None:
         renderer.update_scene(scene.data, camera="phone")
         frames.append(renderer.render().copy())
         renderer.close()
         _write_video(video_path, frames, p.control.control_hz)
-    return {"task": task_name, "episode": index, "success": bool(ok), "reason": reason,
+    return {"task": task_name, "episode": index, "success": bool(ok), "reason": reason, "phase": phase,
+            "object_rise_cm": 100 * rise if moved else None,
+            "door_max_deg": float(np.degrees(door_max)) if not moved else None,
             "actor": getattr(actor, "name", type(actor).__name__), "steps": len(ik_err),
             "control_steps_per_s": len(ik_err) / max(t_ctrl, 1e-9), "wall_s": time.perf_counter() - t0,
             "ik_error_mm_p95": float(np.percentile(1000 * np.array(ik_err), 95)) if ik_err else None,
@@ -309,6 +320,24 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "table_height": scene.layout.table_height, "target": scene.layout.target,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path}
+
+
+def _moved_object(scene: RobotScene) -> str | None:
+    """The body a pick-and-place task moves (None: the oven, whose door angle is followed instead)."""
+    if scene.task.name == "fruit":
+        return scene.layout.target
+    return "bread" if scene.task.name == "bread" else None
+
+
+def _phase(ok: bool, ever_closed: bool, rise_m: float, door_max_rad: float, moved: str | None) -> str:
+    """How far an episode got: success, or where it stopped (a coarse failure class for the report)."""
+    if ok:
+        return "success"
+    if not ever_closed:
+        return "never closed the gripper"
+    if moved:
+        return "grasp missed (object never lifted 3 cm)" if rise_m < 0.03 else "lifted, not placed on the target"
+    return "door never opened 15 deg" if door_max_rad < np.radians(15) else "door opened part way, < 60 deg at the end"
 
 
 def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:

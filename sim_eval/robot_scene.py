@@ -119,6 +119,11 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                         f'frictionloss="{cfg.door_frictionloss}" armature="0.002"/>{dg}</body>')
             bodies.append(f'<body name="{o.name}" {_pose_attr(T)}>{geoms}{door}</body>')
     occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
+    for o in task.objects:  # an object with a door: its whole body, and the door's sweep in front of it
+        if o.door:
+            T = layout.poses[o.name]
+            sweep = T[:3, :3] @ np.array([o.door_hinge[0] - 0.12, 0.0, 0.0]) + T[:3, 3]
+            occupied += [(T[0, 3], T[1, 3], o.radius), (sweep[0], sweep[1], 0.17)]
     for i in range(cfg.n_distractors):
         x, y = 0.3, 0.45
         for _ in range(200):

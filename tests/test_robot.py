@@ -72,3 +72,23 @@ def test_aruco_calibration_recovers_the_camera_pose():
         est = calibrate(img, p.camera(), tags, 0.1)
         assert np.linalg.norm(est[:3, 3] - T_robot_cam[:3, 3]) < 0.005
         assert se3.rot_angle_deg(est[:3, :3].T @ T_robot_cam[:3, :3]) < 1.0
+
+
+def test_the_oven_door_opens_freely_in_every_evaluation_scene():
+    """Nothing the scene places (distractors) stands in the door's sweep: the door set fully open touches
+    only its own oven, in 20 evaluation scenes."""
+    import mujoco
+
+    from sim_eval.rollout import EvalParams, make_scene
+
+    for i in range(20):
+        s = make_scene("oven", i, EvalParams())
+        j = s.model.joint("oven_door_hinge")
+        for angle in np.radians([20, 45, 70, 85]):
+            s.data.qpos[s.model.jnt_qposadr[j.id]] = angle
+            mujoco.mj_forward(s.model, s.data)
+            for k in range(s.data.ncon):
+                c = s.data.contact[k]
+                names = {s.model.geom(c.geom1).name, s.model.geom(c.geom2).name}
+                assert not any(n.startswith("distractor") for n in names) or not any(
+                    n.startswith("oven_door") for n in names), (i, np.degrees(angle), names)

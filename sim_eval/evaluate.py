@@ -40,7 +40,10 @@ class ActorSpec:
         if self.kind == "replay":  # the labels of the store at run_dir
             import zarr
 
-            return "replay:" + dict(zarr.open_group(self.run_dir, mode="r").attrs)["content_key"]
+            return ("replay:" + dict(zarr.open_group(self.run_dir, mode="r").attrs)["content_key"] + ":"
+                    + code_fingerprint("sim_eval.replay"))
+        if self.kind == "human":
+            return "human:" + code_fingerprint("sim_eval.replay")
         return self.kind
 
     def make(self, task: str):
@@ -116,6 +119,11 @@ def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file
                 raise IndexError(f"the store holds {len(ids)} source demonstrations, no replay {index}")
             layout, acts, T_wc0 = demo_scene(root, task, ids[index])
             factory = lambda scene, p: ReplayActor(acts, T_wc0, task)  # noqa: E731
+        elif actor.kind == "human":  # the true fingertips of a scripted demonstration on this scene
+            from .replay import ReplayActor, human_tip_actions
+
+            def factory(scene, p):
+                return ReplayActor(human_tip_actions(task, scene.layout, scene.seed), np.eye(4), task)
         else:
             factory = actor.make(task)
         r = run_episode(task, index, p, lambda scene: factory(scene, p), Path(labels_file),
@@ -316,6 +324,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         actor = ActorSpec("oracle")
     elif args.actor == "replay":
         actor = ActorSpec("replay", str(root / "datasets" / args.task / "dataset.zarr"))
+    elif args.actor == "human":
+        actor = ActorSpec("human")
     else:
         actor = ActorSpec("policy", str(resolve_policy(root, args.task, args.checkpoint, args.train_sets,
                                                        not args.quiet)))
@@ -331,8 +341,9 @@ def add_parser(sub) -> None:
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, default=None, help="default 15")
     p.add_argument("--checkpoint", default=None, help="a run folder of `egozero train` (default: the task's run)")
-    p.add_argument("--actor", default="policy", choices=("policy", "oracle", "replay"),
-                   help="replay: the store's demonstrations' own action labels, each in its own scene")
+    p.add_argument("--actor", default="policy", choices=("policy", "oracle", "replay", "human"),
+                   help="replay: the store's demonstrations' own action labels, each in its own scene; human: the "
+                        "true fingertips of a scripted demonstration on the evaluation scene (retargeting check)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")
     p.add_argument("--train-set", dest="train_sets", action="append", default=[], metavar="train.X=V | policy.X=V")
     p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")

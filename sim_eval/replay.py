@@ -72,3 +72,23 @@ def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") 
     ids = sorted(e for e in g["episodes"] if dict(g["episodes"][e].attrs).get("augmentation", "none") == "none")
     return ids[:n]
 
+
+
+def human_tip_actions(task_name: str, layout: Layout, seed: int, fps: float = 15.0) -> np.ndarray:
+    """The true thumb and index tips (world) and the gripper label of a freshly scripted demonstration on
+    ``layout``, sampled at ``fps``: (T, 7). No sensor, no processing: what a perfect label would be."""
+    import copy
+
+    from pipeline.hands import INDEX_TIP, THUMB_TIP
+    from stages.actions import ActionParams, gripper_from_distance
+
+    from .demo import Demonstrator
+    from .tasks import get_task
+
+    rng = np.random.default_rng(seed)
+    demo = Demonstrator(get_task(task_name), copy.deepcopy(layout), rng, start_delay=float(rng.uniform(0.4, 0.8)))
+    t = np.arange(0.0, demo.duration, 1.0 / fps)
+    kp = np.stack([demo.state(x).kp_world for x in t])
+    thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
+    grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), fps, ActionParams())
+    return np.concatenate([thumb, index, grip[:, None]], 1)

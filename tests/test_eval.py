@@ -164,10 +164,13 @@ def test_the_gripper_label_closes_where_the_human_grasps(task_name):
 def test_the_robot_copying_the_true_human_fingertips_succeeds():
     """Retargeting check with perfect labels: the true fingertips of a scripted bread demonstration, through
     the same TCP mapping and blocking gripper as the policy, move the slice onto the plate in physics."""
-    from sim_eval.replay import ReplayActor
-    from sim_eval.rollout import EvalParams, run_episode
+    from sim_eval.replay import ReplayActor, human_tip_actions
+    from sim_eval.rollout import EvalParams, make_scene, run_episode
 
-    layout, _, _, act = _true_tip_actions("bread", 1000)
-    r = run_episode("bread", 0, EvalParams(video_episodes=0), lambda s: ReplayActor(act, np.eye(4), "bread"),
+    p = EvalParams(video_episodes=0)
+    layout = make_scene("bread", 0, p).layout
+    act = human_tip_actions("bread", layout, 1000)  # what `egozero eval --actor human` runs
+    assert (act[:, 6] > 0).any() and act[0, 6] < 0 and act[-1, 6] < 0  # opens, closes, lets go
+    r = run_episode("bread", 0, p, lambda s: ReplayActor(act, np.eye(4), "bread"),
                     ROOT / "datasets/bread/labels.json", layout=layout)
     assert r["success"], r["reason"]

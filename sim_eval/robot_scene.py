@@ -32,7 +32,9 @@ TAG_SIZE_M = 0.08
 class SceneConfig:
     """What an evaluation condition sets about the scene (all in metres / radians, world frame)."""
 
-    phone_eye: tuple[float, float, float] = (-0.50, -0.34, 0.46)  # z above the table top
+    # z above the table top; on the left of the robot: the robot starts at the right edge of the workspace and
+    # would stand between a camera on its right and the objects
+    phone_eye: tuple[float, float, float] = (-0.50, 0.34, 0.46)
     phone_target: tuple[float, float, float] = (0.02, 0.0, 0.0)  # z above the table top
     phone: PhoneParams = field(default_factory=PhoneParams)
     light_diffuse: float = 0.65

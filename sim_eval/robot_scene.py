@@ -24,7 +24,9 @@ from .world import _quat_wxyz
 BASE_XY = {"bread": (-0.56, 0.0), "fruit": (-0.56, 0.0), "oven": (-0.72, 0.0)}
 # tags flat on the table, at (x, y) of the table (world) frame; their size is the black square's side. Their
 # poses in the robot frame are what a person measures once when setting up (here: exact).
-TAG_XY = {0: (-0.22, 0.30), 1: (0.36, 0.34), 2: (0.36, -0.30), 3: (-0.24, -0.22)}
+# They lie beyond every object's reach (the layouts keep objects within |y| < 0.36 m) and in the phone's view;
+# distractors keep off them.
+TAG_XY = {0: (-0.10, 0.41), 1: (0.38, 0.38), 2: (0.38, -0.38), 3: (-0.12, -0.41)}
 TAG_SIZE_M = 0.08
 
 
@@ -121,6 +123,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                         f'frictionloss="{cfg.door_frictionloss}" armature="0.002"/>{dg}</body>')
             bodies.append(f'<body name="{o.name}" {_pose_attr(T)}>{geoms}{door}</body>')
     occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
+    occupied += [(x, y, 0.06) for x, y in TAG_XY.values()]
     for o in task.objects:  # an object with a door: its whole body, and the door's sweep in front of it
         if o.door:
             T = layout.poses[o.name]

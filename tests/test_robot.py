@@ -92,3 +92,27 @@ def test_the_oven_door_opens_freely_in_every_evaluation_scene():
                 names = {s.model.geom(c.geom1).name, s.model.geom(c.geom2).name}
                 assert not any(n.startswith("distractor") for n in names) or not any(
                     n.startswith("oven_door") for n in names), (i, np.degrees(angle), names)
+
+
+def test_calibration_holds_in_every_evaluation_scene():
+    """Objects, distractors and the robot at its start never hide the tags from the phone so much that the
+    calibration degrades: within 5 mm of the true phone pose in 6 scenes per task."""
+    from pathlib import Path
+
+    import mujoco
+
+    from sim_eval.control import Controller
+    from sim_eval.perception import render_phone
+    from sim_eval.rollout import EvalParams, make_scene, start_pose
+    from sim_eval.robot_scene import TAG_SIZE_M, tag_poses_base
+
+    p = EvalParams()
+    for task in ("bread", "oven", "fruit"):
+        for i in range(6):
+            s = make_scene(task, i, p)
+            start_pose(s, Controller(s))
+            mujoco.mj_forward(s.model, s.data)
+            rgb, _ = render_phone(s)
+            T_base_cam = calibrate(rgb, p.scene.phone.camera(), tag_poses_base(task, s.layout.table_height), TAG_SIZE_M)
+            err = np.linalg.norm((s.T_world_base @ T_base_cam)[:3, 3] - s.T_world_phone[:3, 3])
+            assert err < 0.005, (task, i, 1000 * err)

@@ -26,8 +26,9 @@ TORQUE_LIMITS = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
 KP = [4500, 4500, 3500, 3500, 2000, 2000, 2000]
 HOME = [0.0, 0.0, 0.0, -1.5708, 0.0, 1.5708, -0.7853]
 FINGER_MAX = 0.04
-# the closed command lies past the closed limit: the position servo then squeezes with kp * (gap + 0.03) N,
-# 9-20 N per finger on the objects here (a grasp, not a position: the Franka Hand holds up to 70 N)
+# the closed command lies past the closed limit: the position servo then squeezes with kp * (opening + 0.03) N,
+# computed 11-17 N per finger on the objects here (oven bar 1.6 cm, fruit and slice 5-5.6 cm across): a grasp,
+# not a position (the Franka Hand holds up to 70 N)
 FINGER_CLOSED_CMD = -0.03
 JOINTS = [f"joint{i}" for i in range(1, 8)]
 

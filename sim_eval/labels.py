@@ -38,7 +38,14 @@ GROUPS = {
 PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
 # a part whose region is its surface's outline (object frame), not the hull of its points: the oven's top
 # points sit inside its corners, and their hull would leave the matcher a third of the top
-PART_OUTLINES = {"oven_top": ("oven", [(sx * 0.16, sy * 0.20, 0.28) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))])}
+def _box_top_outline(spec) -> list[tuple[float, float, float]]:
+    """The four corners of the top face of an object's first geom (a box), object frame."""
+    g = spec.geoms[0]
+    (hx, hy, hz), (x, y, z) = g.size, g.pos
+    return [(x + sx * hx, y + sy * hy, z + hz) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
+
+
+PART_OUTLINES = {"oven_top": ("oven", _box_top_outline)}
 
 
 def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
@@ -110,7 +117,8 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
             q, ok = cam.project(se3.apply(se3.inv(gt["T_world_cam"][0]), sil[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif g in PART_OUTLINES:
-            obj, outline = PART_OUTLINES[g]
+            obj, outline_of = PART_OUTLINES[g]
+            outline = outline_of(spec.spec(obj))
             T_cam_obj = se3.inv(gt["T_world_cam"][0]) @ poses[obj]
             q, ok = cam.project(se3.apply(T_cam_obj, np.array(outline, float)[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]

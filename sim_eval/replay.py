@@ -73,10 +73,9 @@ def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") 
     return ids[:n]
 
 
-
-def human_tip_actions(task_name: str, layout: Layout, seed: int, fps: float = 15.0) -> np.ndarray:
-    """The true thumb and index tips (world) and the gripper label of a freshly scripted demonstration on
-    ``layout``, sampled at ``fps``: (T, 7). No sensor, no processing: what a perfect label would be."""
+def scripted_tips(task_name: str, layout: Layout, rng: np.random.Generator, fps: float = 15.0):
+    """A freshly scripted demonstration on ``layout``: (the Demonstrator, its true thumb and index tips (world)
+    and gripper label sampled at ``fps``: (T, 7)). No sensor, no processing: what a perfect label would be."""
     import copy
 
     from pipeline.hands import INDEX_TIP, THUMB_TIP
@@ -85,10 +84,14 @@ def human_tip_actions(task_name: str, layout: Layout, seed: int, fps: float = 15
     from .demo import Demonstrator
     from .tasks import get_task
 
-    rng = np.random.default_rng(seed)
     demo = Demonstrator(get_task(task_name), copy.deepcopy(layout), rng, start_delay=float(rng.uniform(0.4, 0.8)))
     t = np.arange(0.0, demo.duration, 1.0 / fps)
     kp = np.stack([demo.state(x).kp_world for x in t])
     thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
     grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), fps, ActionParams())
-    return np.concatenate([thumb, index, grip[:, None]], 1)
+    return demo, np.concatenate([thumb, index, grip[:, None]], 1)
+
+
+def human_tip_actions(task_name: str, layout: Layout, seed: int, fps: float = 15.0) -> np.ndarray:
+    """(T, 7): the true tips and gripper label of a scripted demonstration on ``layout`` (``--actor human``)."""
+    return scripted_tips(task_name, layout, np.random.default_rng(seed), fps)[1]

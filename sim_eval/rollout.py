@@ -281,7 +281,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     ik_err, t_ctrl = [], 0.0
     tcp_path = []
     moved = _moved_object(scene)
-    z0 = scene.data.body(moved).xpos[2] if moved else 0.0
+    moved_id = scene.model.body(moved).id if moved else -1
+    z0 = float(scene.data.xpos[moved_id, 2]) if moved else 0.0
     rise, door_max, ever_closed = 0.0, 0.0, False
     for step in range(horizon):
         tc = time.perf_counter()
@@ -293,7 +294,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         ik_err.append(ctrl.ik_error_m)
         ever_closed |= bool(closed)
         if moved:
-            rise = max(rise, float(scene.data.body(moved).xpos[2] - z0))
+            rise = max(rise, float(scene.data.xpos[moved_id, 2]) - z0)
         else:
             door_max = max(door_max, scene.door_angle())
         tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())

@@ -127,33 +127,18 @@ def test_demonstrator_pinch_turn_matches_the_hand_model():
     assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0
 
 
-def _true_tip_actions(task_name: str, seed: int):
-    """A freshly scripted demonstration on its own layout: (layout, demo, true tip actions (T, 7), world)."""
-    import copy
-
-    from pipeline.hands import INDEX_TIP, THUMB_TIP
-    from sim_eval.demo import Demonstrator
-    from sim_eval.tasks import get_task
-    from stages.actions import ActionParams, gripper_from_distance
-
-    rng = np.random.default_rng(seed)
-    task = get_task(task_name)
-    layout = task.sample_layout(rng, float(rng.choice(task.table_heights)))
-    demo = Demonstrator(task, copy.deepcopy(layout), rng, start_delay=0.5)
-    t = np.arange(0.0, demo.duration, 1 / 15)
-    kp = np.stack([demo.state(x).kp_world for x in t])
-    thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
-    grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), 15.0, ActionParams())
-    return layout, demo, t, np.c_[thumb, index, grip]
-
-
 @pytest.mark.parametrize("task_name", ["bread", "oven", "fruit"])
 def test_the_gripper_label_closes_where_the_human_grasps(task_name):
     """The scripted hand arrives open and closes on the object with its grip centred: the label's first closed
     frame has the tips' midpoint within 1 cm of the grasp point (a label closing in mid-air, or a pinch
     sliding sideways as the hand shuts, makes a robot that copies the label close beside the object)."""
+    from sim_eval.replay import scripted_tips
+    from sim_eval.tasks import get_task
+
+    task = get_task(task_name)
     for seed in range(6):
-        _, demo, t, act = _true_tip_actions(task_name, 100 + seed)
+        rng = np.random.default_rng(100 + seed)
+        demo, act = scripted_tips(task_name, task.sample_layout(rng, float(rng.choice(task.table_heights))), rng)
         first = int(np.argmax(act[:, 6] > 0))
         assert act[first, 6] > 0
         grasp = demo.pinch_pose(demo.t_grasp)[0][:3, 3]

@@ -90,8 +90,9 @@ def test_the_oven_door_opens_freely_in_every_evaluation_scene():
             for k in range(s.data.ncon):
                 c = s.data.contact[k]
                 names = {s.model.geom(c.geom1).name, s.model.geom(c.geom2).name}
-                assert not any(n.startswith("distractor") for n in names) or not any(
-                    n.startswith("oven_door") for n in names), (i, np.degrees(angle), names)
+                door_hits_distractor = (any(n.startswith("distractor") for n in names)
+                                        and any(n.startswith("oven_door") for n in names))
+                assert not door_hits_distractor, (i, np.degrees(angle), names)
 
 
 def test_calibration_holds_in_every_evaluation_scene():

@@ -14,6 +14,8 @@ import numpy as np
 
 from pipeline.store import read_store
 
+from .frames import canonical_frame, to_canonical
+
 
 @dataclass
 class Episode:
@@ -22,6 +24,7 @@ class Episode:
     augmented: bool
     object_points: np.ndarray  # (N, 3) float32
     actions: np.ndarray  # (T, 7) float32
+    gravity: np.ndarray | None = None  # (3,) unit gravity direction in the episode's frame (None: older store)
 
 
 @dataclass
@@ -43,7 +46,8 @@ def load_store(path: Path) -> Store:
         if "object_points" not in a or "actions" not in a:
             raise ValueError(f"{path}: episode {eid} lacks object_points or actions")
         eps.append(Episode(eid, at.get("source_episode", eid), at.get("augmentation", "none") != "none",
-                           a["object_points"].astype(np.float32), a["actions"].astype(np.float32)))
+                           a["object_points"].astype(np.float32), a["actions"].astype(np.float32),
+                           a["gravity"].astype(np.float64) if "gravity" in a else None))
     if not eps:
         raise ValueError(f"{path}: the store holds no episodes")
     return Store(attrs.get("task", ""), attrs.get("content_key", ""), list(attrs.get("point_names", [])), eps)
@@ -61,6 +65,21 @@ def split_by_source(episodes: list[Episode], val_fraction: float, seed: int) -> 
     return train, valid
 
 
+def oriented(e: Episode, orient: str) -> Episode:
+    """``e`` in the policy's orientation frame (policies.frames): as stored for "camera", rotated for "gravity"."""
+    if orient == "camera":
+        return e
+    if orient != "gravity":
+        raise ValueError(f"policy orient must be 'camera' or 'gravity', got {orient!r}")
+    if e.gravity is None:
+        raise ValueError(f"episode {e.episode_id} has no gravity: rebuild the store (`egozero dataset`) to train "
+                         "with policy.orient=gravity")
+    R, o = canonical_frame(e.object_points, e.actions[0], e.gravity)
+    pts, acts = to_canonical(e.object_points, e.actions, R, o)
+    return Episode(e.episode_id, e.source, e.augmented, pts.astype(np.float32), acts.astype(np.float32),
+                   (R @ e.gravity).astype(np.float64))
+
+
 def window(actions: np.ndarray, t: int, history: int, chunk: int) -> tuple[np.ndarray, np.ndarray]:
     """(history (h, 7) ending at step t, chunk (l, 7) of steps t+1 .. t+l), clamped at the ends."""
     T = len(actions)
@@ -72,9 +91,10 @@ def window(actions: np.ndarray, t: int, history: int, chunk: int) -> tuple[np.nd
 class Samples:
     """Every (episode, step) of a list of episodes, as arrays for fast batching."""
 
-    def __init__(self, episodes: list[Episode], history: int, chunk: int):
+    def __init__(self, episodes: list[Episode], history: int, chunk: int, orient: str = "camera"):
         if not episodes:
             raise ValueError("no episodes to sample from")
+        episodes = [oriented(e, orient) for e in episodes]
         self.points = np.stack([e.object_points for e in episodes])  # (E, N, 3)
         idx = [(k, t) for k, e in enumerate(episodes) for t in range(len(e.actions) - 1)]
         self.ep = np.array([k for k, _ in idx])

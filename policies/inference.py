@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .frames import canonical_frame, from_canonical_action, to_canonical
 from .model import PointPolicy
 
 
@@ -68,16 +69,27 @@ class Agent:
     def __init__(self, policy: Policy, m: float = 0.01):
         self.policy, self.m = policy, m
 
-    def reset(self, object_points: np.ndarray, start_action: np.ndarray) -> None:
-        self.points = np.asarray(object_points, float)
+    def reset(self, object_points: np.ndarray, start_action: np.ndarray, gravity: np.ndarray | None = None) -> None:
+        """object_points (N, 3), start_action (7,) and gravity (3,) in the camera frame; gravity is needed by a
+        policy with ``orient="gravity"``."""
+        self.points, start = object_points, np.asarray(start_action, float)  # points: an image for a vision policy
+        self.R = self.o = None
+        orient = getattr(self.policy.cfg, "orient", "camera")
+        if orient == "gravity":
+            if gravity is None:
+                raise ValueError("this policy (orient='gravity') needs the gravity direction in the camera frame")
+            self.R, self.o = canonical_frame(np.asarray(object_points, float), start, gravity)
+            self.points, start = to_canonical(object_points, start, self.R, self.o)
+        elif orient != "camera":
+            raise ValueError(f"policy orient must be 'camera' or 'gravity', got {orient!r}")
         self.t = 0
-        self.history = deque([np.asarray(start_action, float)] * self.policy.cfg.history, maxlen=self.policy.cfg.history)
+        self.history = deque([start] * self.policy.cfg.history, maxlen=self.policy.cfg.history)
         self.agg = TemporalAggregator(self.policy.cfg.chunk, self.m)
 
     def step(self) -> np.ndarray:
-        """The action (7,) to execute next (thumb xyz, index xyz, gripper +-1)."""
+        """The action (7,) to execute next (thumb xyz, index xyz, gripper +-1), camera frame."""
         self.agg.add(self.t, self.policy.act(self.points, np.stack(self.history)))
         self.t += 1
         a = self.agg.action(self.t)
         self.history.append(a)
-        return a
+        return a if self.R is None else from_canonical_action(a, self.R, self.o)

@@ -32,6 +32,15 @@ class PolicyConfig:
     # CPU steps it halves the held-out next-action error (2.4 vs 4.5 cm, docs/benchmarks.md). "camera": the
     # release's absolute first-camera-frame inputs and outputs
     frame: str = "hand"
+    # "mlp": the release's head, the chunk straight out of an MLP. "pointer": each tip of each chunk step is
+    # an affine combination of anchors (the object points and the last thumb and index points: softmax
+    # weights that sum to 1) plus a small offset, so a grasp lands on the object's own points rather than on
+    # coordinates the MLP must regress to the centimetre (docs/benchmarks.md measures both)
+    head: str = "mlp"
+    # "camera": the store's first camera frame as it is (the paper). "gravity": rotated per episode into a
+    # gravity-aligned frame heading from the start hand to the objects (policies.frames), so the policy sees
+    # the same numbers from any camera pose
+    orient: str = "camera"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,7 +64,13 @@ class PointPolicy(nn.Module):
                                            activation="gelu")
         self.trunk = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
-        self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, cfg.chunk * 7))
+        if cfg.head == "mlp":
+            out = cfg.chunk * 7
+        elif cfg.head == "pointer":
+            out = cfg.chunk * (2 * (cfg.points + 2) + 2 * 3 + 1)  # per step: weights and offset per tip, gripper
+        else:
+            raise ValueError(f"policy head must be 'mlp' or 'pointer', got {cfg.head!r}")
+        self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, out))
 
     def forward(self, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """points (B, N, 3), history (B, h, 7) -> chunk (B, l, 7)."""
@@ -72,8 +87,18 @@ class PointPolicy(nn.Module):
         tok = torch.cat([self.readout.expand(B, -1, -1), self.point_in(points) + self.point_id,
                          self.action_in(history) + self.step_id], 1)
         z = self.norm(self.trunk(tok))[:, 0]
-        out = self.head(z).view(B, self.cfg.chunk, 7)
+        out = self.head(z).view(B, self.cfg.chunk, 7) if self.cfg.head == "mlp" else self._pointer(z, points, history)
         return out + shift if self.cfg.frame == "hand" else out
+
+    def _pointer(self, z: torch.Tensor, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """z (B, d), points (B, N, 3), history (B, h, 7), all in the model's frame -> chunk (B, l, 7)."""
+        B, N, l = points.shape[0], self.cfg.points, self.cfg.chunk
+        anchors = torch.cat([points, history[:, -1:, 0:3], history[:, -1:, 3:6]], 1)  # (B, N + 2, 3)
+        raw = self.head(z).view(B, l, -1)
+        logits = raw[..., : 2 * (N + 2)].reshape(B, l, 2, N + 2)
+        offset = raw[..., 2 * (N + 2): 2 * (N + 2) + 6].reshape(B, l, 2, 3)
+        tips = torch.einsum("blta,bac->bltc", logits.softmax(-1), anchors) + offset  # (B, l, 2, 3)
+        return torch.cat([tips.reshape(B, l, 6), raw[..., -1:]], -1)
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         nll = (pred - target) ** 2 / (2 * self.cfg.sigma ** 2)

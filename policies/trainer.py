@@ -117,7 +117,8 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
     rng = np.random.default_rng(tcfg.seed)
     eps = [e for e in store.episodes if tcfg.augmented or not e.augmented]
     tr_eps, va_eps = split_by_source(eps, tcfg.val_fraction, tcfg.seed)
-    tr, va = Samples(tr_eps, pcfg.history, pcfg.chunk), Samples(va_eps, pcfg.history, pcfg.chunk) if va_eps else None
+    tr = Samples(tr_eps, pcfg.history, pcfg.chunk, pcfg.orient)
+    va = Samples(va_eps, pcfg.history, pcfg.chunk, pcfg.orient) if va_eps else None
     model = PointPolicy(pcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     log = {"step": [], "train": [], "val_step": [], "val": [], "samples_per_s": None}

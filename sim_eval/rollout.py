@@ -113,7 +113,8 @@ class PolicyActor:
 
     def reset(self, obs: Observation) -> None:
         self.obs = obs
-        self.agent.reset(obs.points.points_cam, obs.start_action_cam)
+        R_world_cam = (obs.T_world_base @ obs.T_base_cam)[:3, :3]  # the base stands upright: gravity is -z world
+        self.agent.reset(obs.points.points_cam, obs.start_action_cam, R_world_cam.T @ np.array([0.0, 0.0, -1.0]))
         self.R_prev, self.closed_prev = None, False
 
     def act(self) -> tuple[np.ndarray, bool]:
@@ -279,7 +280,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         vh = int(round(vw * p.scene.phone.height / p.scene.phone.width))
         renderer = mujoco.Renderer(scene.model, vh, vw)
     ik_err, t_ctrl = [], 0.0
-    tcp_path = []
+    tcp_path, closed_path, object_path = [], [], []
     moved = _moved_object(scene)
     moved_id = scene.model.body(moved).id if moved else -1
     z0 = float(scene.data.xpos[moved_id, 2]) if moved else 0.0
@@ -298,6 +299,9 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         else:
             door_max = max(door_max, scene.door_angle())
         tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())
+        closed_path.append(bool(closed))
+        if moved:
+            object_path.append(scene.data.xpos[moved_id].tolist())
         if renderer is not None:
             renderer.update_scene(scene.data, camera="phone")
             frames.append(renderer.render().copy())
@@ -320,7 +324,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "point_error_mm_median": float(np.nanmedian(point_err)),
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "table_height": scene.layout.table_height, "target": scene.layout.target,
-            "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path}
+            "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path,
+            "gripper_closed_path": closed_path, "object_path": object_path or None}
 
 
 def _moved_object(scene: RobotScene) -> str | None:

@@ -63,6 +63,7 @@ def _check_times(path: Path, t: np.ndarray, what: str) -> None:
 class Trajectory:
     t_s: np.ndarray  # (N,) device time
     T_world_device: np.ndarray  # (N, 4, 4)
+    gravity_world: np.ndarray  # (3,) unit direction of gravity in the world frame (MPS: usually (0, 0, -1))
 
 
 def read_trajectory(folder: Path) -> Trajectory:
@@ -90,7 +91,10 @@ def read_trajectory(folder: Path) -> Trajectory:
         row = int(np.nonzero(~np.all(np.isfinite(T.reshape(len(T), -1)), 1))[0][0]) + 2
         raise RecordingError(path, f"NaN pose values at row {row}")
     _check_times(path, t, "trajectory")
-    return Trajectory(t, T)
+    g = np.mean([np.asarray(p.gravity_world, float) for p in poses], 0)
+    if not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1.0:  # m/s^2; a missing column reads as zeros
+        raise RecordingError(path, f"no usable gravity vector (mean gravity_world {np.round(g, 3).tolist()} m/s^2)")
+    return Trajectory(t, T, g / np.linalg.norm(g))
 
 
 @dataclass

@@ -3,7 +3,7 @@
 Output arrays (T frames):
   rgb (T, H, W, 3) uint8 · capture_timestamp_ns (T,) · t_s (T,) exposure time, device clock
   T_world_cam (T, 4, 4) RGB camera poses, SE(3)-interpolated at exposure time (the RGB time offset
-  applied exactly once) · T_device_cam (4, 4)
+  applied exactly once) · T_device_cam (4, 4) · gravity_world (3,) unit gravity direction, MPS world frame
   mps_landmarks_device (T, 21, 3) Aria order · mps_T_device_wrist (T, 4, 4) · mps_palm_normal_device,
   mps_wrist_normal_device (T, 3) · mps_confidence (T,) · mps_valid (T,)
   hand_kp_cam (T, 21, 3) OpenPose order, RGB camera frame (the hand model's output) · hand_valid (T,)
@@ -159,7 +159,7 @@ def ingest(inputs, params: IngestParams) -> Output:
     hand_valid = (idx >= 0) & hm.valid[np.maximum(idx, 0)]
     return Output(
         arrays={"rgb": frames.rgb, "capture_timestamp_ns": frames.capture_ns, "t_s": t_frames,
-                "T_world_cam": T_world_cam, "T_device_cam": cal.T_device_cam,
+                "T_world_cam": T_world_cam, "T_device_cam": cal.T_device_cam, "gravity_world": traj.gravity_world,
                 "mps_landmarks_device": lm, "mps_T_device_wrist": T_dw, "mps_palm_normal_device": pn,
                 "mps_wrist_normal_device": wn, "mps_confidence": conf, "mps_valid": mps_valid,
                 "hand_kp_cam": hand_kp, "hand_valid": hand_valid},

@@ -2,7 +2,9 @@
 
 ``datasets/<task>/dataset.zarr`` (the contract ``policies/`` and ``sim_eval/`` read):
   episodes/<id>/object_points (N, 3) float32 and episodes/<id>/actions (T, 7) float32, both in that
-  episode's first camera frame (OpenCV axes, metres); actions = thumb xyz, index xyz, gripper (+1 closed).
+  episode's first camera frame (OpenCV axes, metres); actions = thumb xyz, index xyz, gripper (+1 closed);
+  episodes/<id>/gravity (3,) float32, the unit direction of gravity in that frame (from MPS's gravity_world;
+  an augmented copy's is rotated with it).
   <id> is the source episode for the unaugmented copy, <id>-a<k> for augmented copy k.
   Episode attributes: source_episode, source_recording, augmentation ("none" or {seed, rotation_deg,
   axis, translation_m}), quality (figures of the source episode).
@@ -129,6 +131,7 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
         aug, q, ing = es["augment"], es["quality"], es["ingest"]
         names = aug.attrs["point_names"]
         pts, acts, Rs, ts = aug["object_points"], aug["actions"], aug["rotation"], aug["translation"]
+        gravity_cam0 = ing["T_world_cam"][0, :3, :3].T @ ing["gravity_world"]  # (3,) unit, first camera frame
         fig = q.attrs["figures"]
         figures[eid] = fig
         base = {"source_episode": eid, "source_recording": ing.attrs["recording"], "quality": fig}
@@ -141,7 +144,8 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
                      "axis": (rv / max(np.linalg.norm(rv), 1e-12)).tolist(), "translation_m": ts[k].tolist(),
                      "rotation": Rs[k].tolist()}
             episodes[eid if k == 0 else f"{eid}-a{k}"] = (
-                {"object_points": pts[k].astype(np.float32), "actions": acts[k].astype(np.float32)},
+                {"object_points": pts[k].astype(np.float32), "actions": acts[k].astype(np.float32),
+                 "gravity": (Rs[k] @ gravity_cam0).astype(np.float32)},
                 {**base, "augmentation": a})
     total = len(set(entries) | set(attrs.get("dropped", {})))
     summary = summarise(figures, attrs.get("dropped", {}), total)

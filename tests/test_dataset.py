@@ -51,6 +51,12 @@ def test_dataset_store_contract_and_figures(project):
         assert set(np.unique(arr["actions"][:, 6])) <= {-1.0, 1.0}
         aug = ep_attrs[eid]["augmentation"]
         assert (aug == "none") == ("-a" not in eid)
+        # gravity in the episode frame: the simulated world's -z seen from the first camera, rotated with the copy
+        src = ep_attrs[eid]["source_episode"]
+        R_aug = np.eye(3) if aug == "none" else np.array(aug["rotation"])
+        assert np.allclose(arr["gravity"], R_aug @ arrays[src]["gravity"], atol=1e-6)
+        assert np.isclose(np.linalg.norm(arr["gravity"]), 1.0, atol=1e-6)
+        assert aug != "none" or arr["gravity"][1] > 0.3  # the head camera looks forward and down: gravity points image-down (+y)
     fig = attrs["report"]["figures"]
     # loose bounds that still fail on a broken stage (the acceptance figures come from `make bench`)
     assert fig["triangulation_error_mm"]["median"] < 30.0

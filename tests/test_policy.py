@@ -27,7 +27,8 @@ def _synthetic_store(path: Path, n_src: int = 8, copies: int = 2, N: int = 4, T:
             mid = (1 - w) * start + w * pts[0]
             a = np.c_[mid - [0.02, 0, 0], mid + [0.02, 0, 0], np.where(w[:, 0] > 0.8, 1.0, -1.0)]
             eid = f"ep{s:03d}" + (f"-a{k}" if k else "")
-            eps[eid] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32)},
+            eps[eid] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32),
+                         "gravity": np.array([0.0, 1.0, 0.0], np.float32)},
                         {"source_episode": f"ep{s:03d}", "augmentation": "none" if k == 0 else {"seed": k}})
     write_store(path, eps, {"task": "synthetic", "content_key": "synthetic-v1", "point_names": [f"p{i}" for i in range(N)]})
 
@@ -70,10 +71,11 @@ def test_temporal_aggregation_matches_a_hand_computed_weighted_mean():
         agg2.action(2)  # consumed
 
 
-@pytest.mark.parametrize("frame", ["hand", "camera"])
-def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path, frame):
+@pytest.mark.parametrize("frame,head,orient", [("hand", "mlp", "camera"), ("camera", "mlp", "camera"),
+                                               ("hand", "pointer", "camera"), ("hand", "pointer", "gravity")])
+def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path, frame, head, orient):
     _synthetic_store(tmp_path / "s.zarr")
-    pcfg = PolicyConfig(width=48, layers=2, heads=2, dropout=0.0, frame=frame)
+    pcfg = PolicyConfig(width=48, layers=2, heads=2, dropout=0.0, frame=frame, head=head, orient=orient)
     tcfg = TrainConfig(steps=600, batch=64, lr=1e-3, warmup=20, eval_every=200, checkpoint_every=200, val_fraction=0.125,
                        point_noise_prob=0.0)
     run = train(tmp_path / "s.zarr", tmp_path / "runs", pcfg, tcfg, progress=False)
@@ -88,7 +90,7 @@ def test_training_fits_a_tiny_store_and_the_checkpoint_round_trips(tmp_path, fra
     # an agent runs closed loop: history filled with the start pose, one action per step
     agent = Agent(Policy(m1))
     st = load_store(tmp_path / "s.zarr")
-    agent.reset(st.episodes[0].object_points, st.episodes[0].actions[0])
+    agent.reset(st.episodes[0].object_points, st.episodes[0].actions[0], st.episodes[0].gravity)
     acts = np.stack([agent.step() for _ in range(5)])
     assert acts.shape == (5, 7) and set(np.unique(acts[:, 6])) <= {-1.0, 1.0}
 
@@ -120,12 +122,87 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch)
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
-def test_hand_frame_policy_is_translation_equivariant():
+@pytest.mark.parametrize("head", ["mlp", "pointer"])
+def test_hand_frame_policy_is_translation_equivariant(head):
     torch.manual_seed(0)
-    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand")).eval()
+    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand", head=head)).eval()
     p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
     d = torch.tensor([0.3, -0.2, 0.5])
     shift = torch.cat([d, d, torch.zeros(1)])
     with torch.no_grad():
         a, b = m(p, h), m(p + d, h + shift)
     assert torch.allclose(b, a + shift, atol=1e-5)
+
+
+@pytest.mark.parametrize("frame", ["hand", "camera"])
+def test_pointer_head_puts_a_tip_on_the_object_point_it_selects(frame):
+    """With the last layer set to select anchor k for every tip (and no offset), every tip of every chunk step
+    is exactly object point k, or the last thumb / index point for the two history anchors."""
+    N, l = 4, 3
+    m = PointPolicy(PolicyConfig(points=N, chunk=l, width=32, layers=1, heads=2, dropout=0.0, frame=frame,
+                                 head="pointer")).eval()
+    p, h = torch.randn(2, N, 3), torch.randn(2, 10, 7)
+    anchors = torch.cat([p, h[:, -1:, 0:3], h[:, -1:, 3:6]], 1)  # (B, N + 2, 3)
+    last = m.head[-1]
+    for k in range(N + 2):
+        with torch.no_grad():
+            last.weight.zero_()
+            bias = torch.zeros(l, 2 * (N + 2) + 7)
+            bias[:, k] = bias[:, (N + 2) + k] = 50.0  # thumb and index both pick anchor k
+            last.bias.copy_(bias.flatten())
+            out = m(p, h)
+        want = anchors[:, k][:, None].expand(-1, l, -1)
+        assert torch.allclose(out[..., 0:3], want, atol=1e-5) and torch.allclose(out[..., 3:6], want, atol=1e-5)
+
+
+def _rigid(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=seed).as_matrix(), np.random.default_rng(seed).normal(0, 0.5, 3)
+
+
+def _move(points, actions, R, t):
+    a = np.array(actions, float, copy=True)
+    a[..., 0:3], a[..., 3:6] = a[..., 0:3] @ R.T + t, a[..., 3:6] @ R.T + t
+    return points @ R.T + t, a
+
+
+def test_gravity_frame_is_the_same_from_any_camera_pose():
+    """The canonical frame of a scene seen from a camera moved by any rigid transform gives the same numbers
+    (to 1e-9), its z axis is up, and the round trip back to the camera frame is exact."""
+    from policies.frames import canonical_frame, from_canonical_action, to_canonical
+
+    rng = np.random.default_rng(3)
+    pts, acts = rng.uniform(-0.3, 0.3, (6, 3)) + [0, 0, 0.6], np.c_[rng.normal(0, 0.2, (5, 6)), np.ones(5)]
+    g = np.array([0.1, 0.9, 0.3]) / np.linalg.norm([0.1, 0.9, 0.3])
+    R0, o0 = canonical_frame(pts, acts[0], g)
+    p0, a0 = to_canonical(pts, acts, R0, o0)
+    assert np.allclose(R0 @ -g, [0, 0, 1], atol=1e-12) and np.allclose(R0 @ R0.T, np.eye(3), atol=1e-12)
+    assert np.allclose(from_canonical_action(a0, R0, o0), acts, atol=1e-12)
+    for seed in range(5):
+        R, t = _rigid(seed)
+        q, b = _move(pts, acts, R, t)
+        R1, o1 = canonical_frame(q, b[0], R @ g)
+        p1, a1 = to_canonical(q, b, R1, o1)
+        assert np.allclose(p1, p0, atol=1e-9) and np.allclose(a1, a0, atol=1e-9)
+    with pytest.raises(ValueError, match="gravity"):
+        canonical_frame(pts, acts[0], np.zeros(3))
+
+
+def test_gravity_oriented_agent_acts_the_same_in_any_camera_frame():
+    """An agent with orient='gravity' fed a scene from a moved camera returns the moved actions."""
+    torch.manual_seed(0)
+    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, head="pointer",
+                                 orient="gravity")).eval()
+    rng = np.random.default_rng(1)
+    pts, start, g = rng.uniform(-0.3, 0.3, (4, 3)) + [0, 0, 0.6], np.r_[0.0, -0.2, 0.4, 0.04, -0.2, 0.4, -1.0], np.array([0, 1.0, 0])
+    a = Agent(Policy(m))
+    a.reset(pts, start, g)
+    ref = np.stack([a.step() for _ in range(6)])
+    R, t = _rigid(7)
+    q, s = _move(pts, start, R, t)
+    a.reset(q, s, R @ g)
+    got = np.stack([a.step() for _ in range(6)])
+    assert np.allclose(got, _move(np.zeros((1, 3)), ref, R, t)[1], atol=1e-4)
+    with pytest.raises(ValueError, match="gravity"):
+        a.reset(pts, start)

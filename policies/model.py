@@ -3,7 +3,8 @@
 Tokens: one per object point (its xyz through a linear map plus a learned embedding of which point it is:
 point identity is what the labels give), one per history step (the 7-vector plus a learned step
 embedding), and one readout token. A non-causal encoder (every input is observed), then a deterministic
-MLP head from the readout token to the chunk of the next ``chunk`` actions (chunk, 7).
+head from the readout token to the chunk of the next ``chunk`` actions (chunk, 7): the release's MLP, or
+(default here) the pointer head below, which places the grasp on the object's own points.
 Loss: the Gaussian negative log-likelihood with a fixed sigma, i.e. squared error / (2 sigma^2), weighted
 3/4 on positions and 1/4 on the gripper (the release).
 """
@@ -32,22 +33,24 @@ class PolicyConfig:
     # CPU steps it halves the held-out next-action error (2.4 vs 4.5 cm, docs/benchmarks.md). "camera": the
     # release's absolute first-camera-frame inputs and outputs
     frame: str = "hand"
-    # "mlp": the release's head, the chunk straight out of an MLP. "pointer": each tip of each chunk step is
-    # an affine combination of anchors (the object points and the last thumb and index points: softmax
-    # weights that sum to 1) plus a small offset, so a grasp lands on the object's own points rather than on
-    # coordinates the MLP must regress to the centimetre (docs/benchmarks.md measures both)
-    head: str = "mlp"
+    # "mlp": the release's head, the chunk straight out of an MLP. "pointer": per chunk step, the tips'
+    # midpoint is an affine combination of anchors (the object points and the last midpoint: softmax weights
+    # summing to 1) plus an offset, and the half thumb-to-index vector a linear combination of the object
+    # points about their centroid plus an offset; so a grasp lands on the object's own points, closing along
+    # a direction the object's own shape gives, rather than on coordinates an MLP regresses (measured in
+    # docs/benchmarks.md)
+    head: str = "pointer"
     # "camera": the store's first camera frame as it is (the paper). "gravity": rotated per episode into a
     # gravity-aligned frame heading from the start hand to the objects (policies.frames), so the policy sees
     # the same numbers from any camera pose
-    orient: str = "camera"
+    orient: str = "gravity"
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 # the release's GPU recipe (facts.md: 4 layers, 2 heads, 512 wide, dropout 0.1, batch 512, 400k steps)
-RELEASE = PolicyConfig(width=512, layers=4, heads=2, dropout=0.1, frame="camera")
+RELEASE = PolicyConfig(width=512, layers=4, heads=2, dropout=0.1, frame="camera", head="mlp", orient="camera")
 
 
 class PointPolicy(nn.Module):
@@ -67,7 +70,7 @@ class PointPolicy(nn.Module):
         if cfg.head == "mlp":
             out = cfg.chunk * 7
         elif cfg.head == "pointer":
-            out = cfg.chunk * (2 * (cfg.points + 2) + 2 * 3 + 1)  # per step: weights and offset per tip, gripper
+            out = cfg.chunk * self._pointer_width(cfg.points)
         else:
             raise ValueError(f"policy head must be 'mlp' or 'pointer', got {cfg.head!r}")
         self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, out))
@@ -90,17 +93,30 @@ class PointPolicy(nn.Module):
         out = self.head(z).view(B, self.cfg.chunk, 7) if self.cfg.head == "mlp" else self._pointer(z, points, history)
         return out + shift if self.cfg.frame == "hand" else out
 
+    @staticmethod
+    def _pointer_width(n_points: int) -> int:
+        """Per chunk step: midpoint weights (N + 1) and offset (3), half-vector coefficients (N) and offset (3),
+        gripper (1)."""
+        return (n_points + 1) + 3 + n_points + 3 + 1
+
     def _pointer(self, z: torch.Tensor, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """z (B, d), points (B, N, 3), history (B, h, 7), all in the model's frame -> chunk (B, l, 7)."""
         B, N, l = points.shape[0], self.cfg.points, self.cfg.chunk
-        anchors = torch.cat([points, history[:, -1:, 0:3], history[:, -1:, 3:6]], 1)  # (B, N + 2, 3)
-        raw = self.head(z).view(B, l, -1)
-        logits = raw[..., : 2 * (N + 2)].reshape(B, l, 2, N + 2)
-        offset = raw[..., 2 * (N + 2): 2 * (N + 2) + 6].reshape(B, l, 2, 3)
-        tips = torch.einsum("blta,bac->bltc", logits.softmax(-1), anchors) + offset  # (B, l, 2, 3)
-        return torch.cat([tips.reshape(B, l, 6), raw[..., -1:]], -1)
+        last_mid = 0.5 * (history[:, -1:, 0:3] + history[:, -1:, 3:6])  # (B, 1, 3)
+        anchors = torch.cat([points, last_mid], 1)  # (B, N + 1, 3)
+        spread = points - points.mean(1, keepdim=True)  # (B, N, 3) about the centroid: translation-free
+        raw = self.head(z).view(B, l, self._pointer_width(N))
+        i = 0
+        w_mid, i = raw[..., i:i + N + 1], i + N + 1
+        off_mid, i = raw[..., i:i + 3], i + 3
+        c_half, i = raw[..., i:i + N], i + N
+        off_half, i = raw[..., i:i + 3], i + 3
+        mid = torch.einsum("bla,bac->blc", w_mid.softmax(-1), anchors) + off_mid  # (B, l, 3)
+        half = torch.einsum("bln,bnc->blc", c_half, spread) + off_half  # (B, l, 3): index - mid
+        return torch.cat([mid - half, mid + half, raw[..., i:i + 1]], -1)
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """pred, target (B, l, 7) -> (total, its parts)."""
         nll = (pred - target) ** 2 / (2 * self.cfg.sigma ** 2)
         pos, grip = nll[..., :6].mean(), nll[..., 6].mean()
         total = self.cfg.position_weight * pos + self.cfg.gripper_weight * grip

@@ -40,7 +40,7 @@ class ImagePolicy(PointPolicy):
     policy's history tokens, readout, trunk and head."""
 
     def __init__(self, cfg: PolicyConfig, image: int):
-        super().__init__(dataclasses.replace(cfg, points=1))
+        super().__init__(dataclasses.replace(cfg, points=1, head="mlp", orient="camera"))  # no points to point at
         d = cfg.width
         self.image = image
         self.cnn = nn.Sequential(nn.Conv2d(3, 16, 5, 2, 2), nn.GELU(), nn.Conv2d(16, 32, 3, 2, 1), nn.GELU(),

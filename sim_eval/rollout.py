@@ -280,16 +280,22 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         vh = int(round(vw * p.scene.phone.height / p.scene.phone.width))
         renderer = mujoco.Renderer(scene.model, vh, vw)
     ik_err, t_ctrl = [], 0.0
-    tcp_path, closed_path, object_path = [], [], []
+    tcp_path, cmd_path, closed_path, object_path = [], [], [], []
     moved = _moved_object(scene)
     moved_id = scene.model.body(moved).id if moved else -1
     z0 = float(scene.data.xpos[moved_id, 2]) if moved else 0.0
     rise, door_max, ever_closed = 0.0, 0.0, False
+    first_grasp = None  # the command and the moved object where the gripper first closes
     for step in range(horizon):
         tc = time.perf_counter()
         T_cmd, closed = actor.act()
         if not np.all(np.isfinite(T_cmd)):
             break
+        if closed and first_grasp is None:
+            first_grasp = {"step": step, "T_world_tcp_command": np.asarray(T_cmd).tolist()}
+            if moved:
+                first_grasp["T_world_object"] = se3.make_T(scene.data.xmat[moved_id].reshape(3, 3),
+                                                           scene.data.xpos[moved_id]).tolist()
         ctrl.step(T_cmd, closed)
         t_ctrl += time.perf_counter() - tc
         ik_err.append(ctrl.ik_error_m)
@@ -300,6 +306,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             door_max = max(door_max, scene.door_angle())
         tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())
         closed_path.append(bool(closed))
+        cmd_path.append(np.asarray(T_cmd)[:3, 3].tolist())
         if moved:
             object_path.append(scene.data.xpos[moved_id].tolist())
         if renderer is not None:
@@ -324,8 +331,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "point_error_mm_median": float(np.nanmedian(point_err)),
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "table_height": scene.layout.table_height, "target": scene.layout.target,
-            "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path,
-            "gripper_closed_path": closed_path, "object_path": object_path or None}
+            "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,
+            "gripper_closed_path": closed_path, "object_path": object_path or None, "first_grasp": first_grasp}
 
 
 def _moved_object(scene: RobotScene) -> str | None:

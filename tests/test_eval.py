@@ -72,7 +72,8 @@ def _bread_store(path: Path, n_src: int = 6, T: int = 25) -> None:
         w = np.linspace(0, 1, T)[:, None]
         mid = (1 - w) * np.array([0.0, -0.1, 0.4]) + w * pts[0]
         a = np.c_[mid - [0.02, 0, 0], mid + [0.02, 0, 0], np.where(w[:, 0] > 0.7, 1.0, -1.0)]
-        eps[f"ep{s:03d}"] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32)},
+        eps[f"ep{s:03d}"] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32),
+                              "gravity": np.array([0.0, 0.8, 0.6], np.float32)},
                              {"source_episode": f"ep{s:03d}", "augmentation": "none"})
     write_store(path, eps, {"task": "bread", "content_key": "test-bread-v1", "point_names": [f"p{i}" for i in range(11)]})
 

@@ -135,24 +135,29 @@ def test_hand_frame_policy_is_translation_equivariant(head):
 
 
 @pytest.mark.parametrize("frame", ["hand", "camera"])
-def test_pointer_head_puts_a_tip_on_the_object_point_it_selects(frame):
-    """With the last layer set to select anchor k for every tip (and no offset), every tip of every chunk step
-    is exactly object point k, or the last thumb / index point for the two history anchors."""
-    N, l = 4, 3
+def test_pointer_head_grasps_at_the_point_it_selects_along_the_axis_it_selects(frame):
+    """With the last layer set to put the midpoint on anchor k (an object point, or the last midpoint) and the
+    half thumb-to-index vector at c times object point j about the centroid, every chunk step's thumb and
+    index are exactly anchor k -/+ c (p_j - centroid)."""
+    N, l, c = 4, 3, 0.3
     m = PointPolicy(PolicyConfig(points=N, chunk=l, width=32, layers=1, heads=2, dropout=0.0, frame=frame,
                                  head="pointer")).eval()
     p, h = torch.randn(2, N, 3), torch.randn(2, 10, 7)
-    anchors = torch.cat([p, h[:, -1:, 0:3], h[:, -1:, 3:6]], 1)  # (B, N + 2, 3)
+    anchors = torch.cat([p, 0.5 * (h[:, -1:, 0:3] + h[:, -1:, 3:6])], 1)  # (B, N + 1, 3)
     last = m.head[-1]
-    for k in range(N + 2):
+    for k in range(N + 1):
+        j = k % N
         with torch.no_grad():
             last.weight.zero_()
-            bias = torch.zeros(l, 2 * (N + 2) + 7)
-            bias[:, k] = bias[:, (N + 2) + k] = 50.0  # thumb and index both pick anchor k
+            bias = torch.zeros(l, PointPolicy._pointer_width(N))
+            bias[:, k] = 60.0  # midpoint weights: anchor k
+            bias[:, (N + 1) + 3 + j] = c  # half-vector coefficient on point j
             last.bias.copy_(bias.flatten())
             out = m(p, h)
-        want = anchors[:, k][:, None].expand(-1, l, -1)
-        assert torch.allclose(out[..., 0:3], want, atol=1e-5) and torch.allclose(out[..., 3:6], want, atol=1e-5)
+        half = c * (p[:, j] - p.mean(1))
+        mid = anchors[:, k]
+        assert torch.allclose(out[..., 0:3], (mid - half)[:, None].expand(-1, l, -1), atol=1e-5)
+        assert torch.allclose(out[..., 3:6], (mid + half)[:, None].expand(-1, l, -1), atol=1e-5)
 
 
 def _rigid(seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,52 @@
+"""The policy's design choices, measured where they matter: success in the Franka evaluator.
+
+For each task with a store: train each variant (cached by content: a trained run is reused) and evaluate
+it on the same 15 evaluation scenes (cached per episode), printing successes, where the failures stopped,
+and the closed-loop grasp error in the store's frame (policies.closed_loop, held-out demonstrations):
+
+  release head + camera frame  : policy.head=mlp policy.orient=camera (the paper's head and frame)
+  pointer head + camera frame  : policy.orient=camera
+  pointer head + gravity frame : the default
+
+Every variant keeps the hand-relative inputs (policy.frame=hand) and the default training (3000 steps).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+VARIANTS = {"release head + camera frame": ["policy.head=mlp", "policy.orient=camera"],
+            "pointer head + camera frame": ["policy.head=pointer", "policy.orient=camera"],
+            "pointer head + gravity frame": ["policy.head=pointer", "policy.orient=gravity"]}
+
+
+def run(out: Path, tasks: tuple[str, ...] = ("bread", "oven", "fruit"), episodes: int = 15) -> dict:
+    from policies.closed_loop import grasp_errors
+    from policies.data import load_store, split_by_source
+    from policies.inference import Policy
+    from policies.trainer import parse_sets, train
+    from sim_eval.evaluate import ActorSpec, evaluate, params_from_sets
+
+    res: dict = {}
+    for task in tasks:
+        store = REPO / "datasets" / task / "dataset.zarr"
+        if not store.exists():
+            print(f"policy {task}: no store (make dataset TASK={task}); skipped")
+            continue
+        for name, sets in VARIANTS.items():
+            pcfg, tcfg = parse_sets(sets)
+            run_dir = train(store, REPO / "runs" / task, pcfg, tcfg, progress=False)
+            cfg = json.loads((run_dir / "config.json").read_text())
+            _, val = split_by_source(load_store(store).episodes, cfg["train"]["val_fraction"], cfg["train"]["seed"])
+            cl = grasp_errors(Policy.load(run_dir), val)
+            r = evaluate(task, ActorSpec("policy", str(run_dir)), params_from_sets([f"eval.episodes={episodes}"]),
+                         REPO, progress=False)
+            res.setdefault(task, {})[name] = {"successes": r["successes"], "episodes": r["episodes"],
+                                              "wilson95": r["wilson95"], "failure_phases": r["failure_phases"],
+                                              "grasp_error_cm_median": cl.get("grasp_error_cm_median"),
+                                              "run": run_dir.name}
+            print(f"policy {task} {name}: {r['successes']}/{r['episodes']} "
+                  f"(Wilson {100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} %), held-out closed-loop grasp "
+                  f"error {cl.get('grasp_error_cm_median', float('nan')):.2f} cm; failures: {r['failure_phases']}")
+    return res

@@ -106,16 +106,9 @@ class Samples:
         return len(self.ep)
 
     def batch(self, idx: np.ndarray, rng: np.random.Generator | None = None, noise_m: float = 0.0,
-              noise_prob: float = 0.0, outlier_m: float = 0.0, outlier_prob: float = 0.0
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Points (B, N, 3), history (B, h, 7), target (B, l, 7) of samples ``idx``; with ``rng``, each point
-        moved by N(0, noise_m) w.p. noise_prob, and by U(-outlier_m, outlier_m) per axis w.p. outlier_prob
-        (a gross perception error, as a wrong correspondence or depth gives)."""
+              noise_prob: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pts = self.points[self.ep[idx]].copy()
         if rng is not None and noise_m > 0 and noise_prob > 0:  # the online object-point noise
             m = rng.random(pts.shape[:2]) < noise_prob
             pts[m] += rng.normal(0, noise_m, (int(m.sum()), 3)).astype(np.float32)
-        if rng is not None and outlier_m > 0 and outlier_prob > 0:
-            m = rng.random(pts.shape[:2]) < outlier_prob
-            pts[m] += rng.uniform(-outlier_m, outlier_m, (int(m.sum()), 3)).astype(np.float32)
         return pts, self.history[idx], self.target[idx]

@@ -35,8 +35,6 @@ class TrainConfig:
     val_fraction: float = 0.1
     point_noise_m: float = 0.01  # online object-point noise (the release: N(0, 1 cm) with p = 0.1)
     point_noise_prob: float = 0.1
-    point_outlier_m: float = 0.3  # gross point errors, U(-0.3, 0.3) m per axis, w.p. point_outlier_prob
-    point_outlier_prob: float = 0.1  # here, not in the release: the phone-frame oven top points err by 0.1-1.4 m
     augmented: bool = True  # False: only the unaugmented copies (the no-augmentation ablation)
     eval_every: int = 250
     checkpoint_every: int = 250
@@ -145,8 +143,7 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
         for g in opt.param_groups:
             g["lr"] = _lr(step, tcfg)
         idx = rng.integers(0, len(tr), tcfg.batch)
-        p, h, y = (torch.as_tensor(a) for a in tr.batch(idx, rng, tcfg.point_noise_m, tcfg.point_noise_prob,
-                                                                 tcfg.point_outlier_m, tcfg.point_outlier_prob))
+        p, h, y = (torch.as_tensor(a) for a in tr.batch(idx, rng, tcfg.point_noise_m, tcfg.point_noise_prob))
         loss, parts = model.loss(model(p, h), y)
         opt.zero_grad(set_to_none=True)
         loss.backward()

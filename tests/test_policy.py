@@ -211,3 +211,4 @@ def test_gravity_oriented_agent_acts_the_same_in_any_camera_frame():
     assert np.allclose(got, _move(np.zeros((1, 3)), ref, R, t)[1], atol=1e-4)
     with pytest.raises(ValueError, match="gravity"):
         a.reset(pts, start)
+

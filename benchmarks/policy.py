@@ -34,11 +34,12 @@ def run(out: Path, tasks: tuple[str, ...] = ("bread", "oven", "fruit"), episodes
         if not store.exists():
             print(f"policy {task}: no store (make dataset TASK={task}); skipped")
             continue
+        episodes_all = load_store(store).episodes
         for name, sets in VARIANTS.items():
             pcfg, tcfg = parse_sets(sets)
             run_dir = train(store, REPO / "runs" / task, pcfg, tcfg, progress=False)
             cfg = json.loads((run_dir / "config.json").read_text())
-            _, val = split_by_source(load_store(store).episodes, cfg["train"]["val_fraction"], cfg["train"]["seed"])
+            _, val = split_by_source(episodes_all, cfg["train"]["val_fraction"], cfg["train"]["seed"])
             cl = grasp_errors(Policy.load(run_dir), val)
             r = evaluate(task, ActorSpec("policy", str(run_dir)), params_from_sets([f"eval.episodes={episodes}"]),
                          REPO, progress=False)

@@ -212,3 +212,33 @@ def test_gravity_oriented_agent_acts_the_same_in_any_camera_frame():
     with pytest.raises(ValueError, match="gravity"):
         a.reset(pts, start)
 
+
+
+def test_closed_loop_check_finds_the_grasp_and_release_and_scores_a_perfect_policy_zero(tmp_path):
+    """The grasp and release points of a hand-built action sequence; and a policy that replays the label
+    exactly (a stand-in only for the network: the rollout, aggregation and scoring are the real ones) scores
+    0 cm."""
+    from policies.closed_loop import first_close, first_release, grasp_errors, grasp_point, release_point
+    from policies.data import Episode
+
+    T = 12
+    mid = np.c_[np.linspace(0, 0.11, T), np.zeros(T), np.full(T, 0.5)]
+    g = np.where((np.arange(T) >= 4) & (np.arange(T) < 9), 1.0, -1.0)
+    acts = np.c_[mid - [0, 0.02, 0], mid + [0, 0.02, 0], g]
+    assert first_close(acts) == 4 and first_release(acts) == 9
+    assert np.allclose(grasp_point(acts), mid[4]) and np.allclose(release_point(acts), mid[9])
+    assert first_close(np.c_[acts[:, :6], -np.ones(T)]) is None
+
+    class Replay:  # predicts the label's next chunk from the step reached (its history's length)
+        cfg = PolicyConfig(points=2, history=3, chunk=4, orient="camera")
+
+        def __init__(self):
+            self.t = 0
+
+        def act(self, points, history):
+            self.t += 1
+            return acts[np.clip(np.arange(self.t, self.t + 4), 0, T - 1)]
+
+    ep = Episode("e", "e", False, np.zeros((2, 3), np.float32), acts.astype(np.float32))
+    r = grasp_errors(Replay(), [ep])
+    assert r["grasp_error_cm_median"] < 1e-6 and r["release_error_cm_median"] < 1e-6 and r["never_closed"] == 0

@@ -7,6 +7,7 @@ as the training data live in the first Aria camera frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,23 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     rays = camera.unproject(np.nan_to_num(uv))
     pts = rays / rays[:, 2:3] * z[:, None]
     return PhonePoints(pts, dst, uv, conf, diag)
+
+
+def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
+    """``pts`` with each object's unplaced or disagreeing points put back by its mean shape from the dataset
+    store (``sim_eval.shapes``); ``groups["shapes"]`` lists the points so replaced."""
+    from .shapes import complete
+
+    done, replaced = complete(pts.points_cam, pts.confidence, _store_shapes(str(store_path), tuple(pts.names)))
+    groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r]}}
+    return PhonePoints(done, pts.names, pts.uv, pts.confidence, groups)
+
+
+@lru_cache(maxsize=4)
+def _store_shapes(store_path: str, names: tuple[str, ...]):
+    from .shapes import shapes_from_store
+
+    return shapes_from_store(Path(store_path), list(names))
 
 
 def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:

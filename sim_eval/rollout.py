@@ -22,7 +22,7 @@ import numpy as np
 from pipeline import se3
 
 from .control import GRASPS, ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import PhonePoints, correspondence_points, privileged_points, render_phone
+from .perception import PhonePoints, complete_points, correspondence_points, privileged_points, render_phone
 from .phone import calibrate
 from .robot_scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 from .tasks import get_task
@@ -40,6 +40,7 @@ class EvalParams:
     table_height: float = 0.0  # 0: drawn from the task's table heights
     object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
     points: str = "correspondence"  # correspondence | mono_depth | privileged
+    shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (sim_eval.shapes)
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -245,6 +246,8 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         pts = mono_depth_points(rgb, depth, cam, labels_file, prompt, tags, scene.seed)
     else:
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
+    if p.shapes and p.points != "privileged":
+        pts = complete_points(pts, labels_file.parent / "dataset.zarr")
     return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam, scene.T_world_tcp())
 
 
@@ -330,6 +333,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "calibration": calib, "point_error_mm": point_err.tolist(),
             "point_error_mm_median": float(np.nanmedian(point_err)),
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
+            "points_replaced": obs.points.groups.get("shapes", {}).get("replaced", []),
             "table_height": scene.layout.table_height, "target": scene.layout.target,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,
             "gripper_closed_path": closed_path, "object_path": object_path or None, "first_grasp": first_grasp}

@@ -59,7 +59,7 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
 
 
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None) -> PhonePoints:
+                          prompt: str | None, params=None, zoom: float = 1.0) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); uv come back at the phone's resolution."""
@@ -73,7 +73,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     labels = Labels.load(Path(labels_file))
     cam_d = json.loads(Path(labels_file).read_text()).get("camera")
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
-    s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
+    s = float(np.clip(zoom * ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
     uv_s, conf, diag, _ = map_labels(labels, small, p)
     uv = (uv_s + 0.5) / s - 0.5
@@ -87,20 +87,27 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
 
 
 def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
-    """``pts`` with each object's unplaced or disagreeing points put back by its mean shape from the dataset
-    store (``sim_eval.shapes``); ``groups["shapes"]`` lists the points so replaced."""
-    from .shapes import complete
+    """``pts`` with each object's unplaced or disagreeing points put back by its mean shape, learnt from the
+    dataset store's source demonstrations (``stages.shapes``); ``groups["shapes"]`` lists the points so
+    replaced."""
+    from stages.shapes import complete
 
-    done, replaced = complete(pts.points_cam, pts.confidence, _store_shapes(str(store_path), tuple(pts.names)))
+    done, replaced, _ = complete(pts.points_cam, pts.confidence, store_shapes(str(store_path), tuple(pts.names)))
     groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r]}}
     return PhonePoints(done, pts.names, pts.uv, pts.confidence, groups)
 
 
 @lru_cache(maxsize=4)
-def _store_shapes(store_path: str, names: tuple[str, ...]):
-    from .shapes import shapes_from_store
+def store_shapes(store_path: str, names: tuple[str, ...]) -> dict:
+    """The mean object shapes (``stages.shapes.object_shapes``) of a dataset store's source demonstrations,
+    for the points ``names`` in the store's order."""
+    from policies.data import load_store
+    from stages.shapes import object_shapes
 
-    return shapes_from_store(Path(store_path), list(names))
+    store = load_store(Path(store_path))
+    if list(store.point_names) != list(names):
+        raise ValueError(f"{store_path}: point names {store.point_names} differ from the evaluation's {list(names)}")
+    return object_shapes(np.stack([e.object_points for e in store.episodes if not e.augmented]), list(names))
 
 
 def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:

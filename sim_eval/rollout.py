@@ -40,7 +40,7 @@ class EvalParams:
     table_height: float = 0.0  # 0: drawn from the task's table heights
     object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
     points: str = "correspondence"  # correspondence | mono_depth | privileged
-    shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (sim_eval.shapes)
+    shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)

@@ -1,8 +1,8 @@
 """The EgoZero DAG: an Aria recording -> object points and hand actions in the first camera frame.
 
     ingest -> hand_fusion -> actions ----------------------------.
-       `----> correspondence -> tracking -> epipolar_filter -> triangulate -> episode -> outliers (fan-in)
-                                                                                 `-> augment -> quality
+       `----> correspondence -> tracking -> epipolar_filter -> triangulate -> shapes (fan-in) -> episode
+                                                                     -> outliers (fan-in) -> augment -> quality
 The publish step writes ``datasets/<task>/dataset.zarr`` and ``datasets/<task>/report/`` (stages.report).
 """
 from __future__ import annotations
@@ -20,22 +20,23 @@ from .outliers import outliers
 from .point_sources import mono_depth, privileged
 from .quality import quality
 from .report import publish
+from .shapes import shapes
 from .tracking import tracking
 from .triangulate import triangulate
 
 
 def build() -> Dag:
-    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, epipolar_filter, triangulate, episode,
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, epipolar_filter, triangulate, shapes, episode,
                        outliers, augment, quality], publish=publish, discover=discover)
 
 
 def build_mono() -> Dag:
     """The ablation with monocular depth (simulated, stages.point_sources) in place of triangulation."""
-    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, mono_depth, episode, outliers, augment,
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, mono_depth, shapes, episode, outliers, augment,
                        quality], publish=publish, discover=discover)
 
 
 def build_privileged() -> Dag:
     """The upper bound: the true keypoints in place of the perceived object points (simulated recordings)."""
-    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, privileged, episode, outliers, augment,
+    return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, privileged, shapes, episode, outliers, augment,
                        quality], publish=publish, discover=discover)

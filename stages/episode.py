@@ -40,9 +40,9 @@ def select_frames(actions: np.ndarray, valid: np.ndarray, p: EpisodeParams) -> n
     return kept[:: max(p.subsample, 1)]
 
 
-@stage("episode", upstream=("actions", "triangulate"), params=EpisodeParams)
+@stage("episode", upstream=("actions", "shapes"), params=EpisodeParams)
 def episode(inputs, params: EpisodeParams) -> Output:
-    act, tri = inputs["actions"], inputs["triangulate"]
+    act, tri = inputs["actions"], inputs["shapes"]
     actions, valid = act["actions"], act["valid"].astype(bool)
     keep = select_frames(actions, valid, params)
     if len(keep) < params.min_actions:

@@ -50,16 +50,18 @@ def _med(x) -> float | None:
     return float(np.median(x)) if len(x) else None
 
 
-@stage("quality", upstream=("ingest", "correspondence", "tracking", "triangulate", "episode", "augment"),
+@stage("quality", upstream=("ingest", "correspondence", "tracking", "triangulate", "shapes", "episode", "augment"),
        params=QualityParams)
 def quality(inputs, params: QualityParams) -> Output:
     ing, co, tr, tri, ep = (inputs[k] for k in ("ingest", "correspondence", "tracking", "triangulate", "episode"))
     camera = Camera.from_dict(ing.attrs["camera"])
+    sh = inputs["shapes"]
     reproj = tri["reproj_error_px"]
     figures = {"reproj_error_px": float(np.nanmean(reproj)),
                "reproj_error_px_1408": float(np.nanmean(reproj) * ARIA_WIDTH / camera.width),
                "actions": int(ep.attrs["kept"]), "inliers_mean": float(np.mean(tri["n_inliers"])),
-               "max_angle_deg_min": float(np.min(tri["max_angle_deg"]))}
+               "max_angle_deg_min": float(np.nanmin(tri["max_angle_deg"])),
+               "points_completed": int(np.sum(sh["completed"]))}
     arrays = {}
     t_s = ing["t_s"]
     found = ground_truth(Path(ing.attrs["recording_path"]), t_s, params.frame_match_s)
@@ -76,7 +78,7 @@ def quality(inputs, params: QualityParams) -> Output:
         uv_true, _ = camera.project(kp_cams)
         tr_err = np.linalg.norm(tr["uv"] - np.swapaxes(uv_true, 0, 1), axis=-1)  # (N, F)
         tr_err = np.where(tr["visible"], tr_err, np.nan)
-        tri_err = np.linalg.norm(tri["object_points"] - kp_cam0, axis=1)
+        tri_err = np.linalg.norm(sh["object_points"] - kp_cam0, axis=1)  # the points the store holds
         fi = ep["frame_index"]
         hand = se3.apply(se3.inv(T_wc_true[0]), gt["hand_kp_world"][j[fi]])  # (T', 21, 3) true cam0
         a = ep["actions"].astype(float)

@@ -221,5 +221,5 @@ def triangulate(inputs, params: TriangulateParams) -> Output:
                 "max_angle_deg": np.array([r.max_angle_deg for r in res]),
                 "covariance": np.stack([r.covariance for r in res]),
                 "n_inliers": np.array([r.n_inliers for r in res])},
-        attrs={"point_names": names, "failed": bad, "width": camera.width},
-        drop=("triangulation failed for " + "; ".join(bad)) if bad else None)
+        attrs={"point_names": names, "failed": bad, "width": camera.width})  # failed points: the shapes stage
+        # completes them or drops the demonstration

@@ -19,6 +19,8 @@ from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
 from stages.hand_fusion import fuse_keypoints, kabsch, palm_frame
 from stages.outliers import mad_reject
+from stages.shapes import ShapeParams, complete, object_shapes
+from stages.shapes import kabsch as kabsch_rt
 from stages.tracking import TrackingParams, lucas_kanade
 from stages.triangulate import TriangulateParams, triangulate_linear, triangulate_track
 
@@ -67,6 +69,55 @@ def test_kabsch_recovers_a_rigid_transform():
     P = rng.normal(size=(4, 21, 3))
     G = np.stack([_random_T(rng) for _ in range(4)])
     assert np.allclose(kabsch(P, se3.apply(G, P)), G, atol=1e-10)
+
+
+def _oven_like(rng, n_demos=20, noise=0.003):
+    """(demos (E, 7, 3) in random camera frames, names, the true shape (7, 3)): a 6-point box object and a
+    1-point object (no shape)."""
+    box = np.array([[0, 0, 0], [0.3, 0, 0], [0, 0.2, 0], [0.3, 0.2, 0], [0, 0, 0.15], [0.3, 0.2, 0.15]], float)
+    names = [f"oven/p{k}" for k in range(6)] + ["fruit/top"]
+    demos = []
+    for _ in range(n_demos):
+        T = _random_T(rng)
+        pts = np.vstack([se3.apply(T, box[None])[0], rng.normal(0, 0.3, (1, 3))])
+        demos.append(pts + rng.normal(0, noise, pts.shape))
+    return np.array(demos), names, box
+
+
+def test_object_shapes_recover_the_layout_from_demonstrations_in_random_frames():
+    rng = np.random.default_rng(11)
+    demos, names, box = _oven_like(rng)
+    demos[3, 2] = np.nan  # a demonstration that missed a point does not count for that object
+    demos[5, 4] += [0.2, 0.0, 0.0]  # a gross error in one demonstration: the median ignores it
+    shapes = object_shapes(demos, names)
+    assert set(shapes) == {"oven"}  # one point is no shape
+    s = shapes["oven"]
+    assert s.demonstrations == 19 and s.indices.tolist() == list(range(6))
+    R, t = kabsch_rt(s.points, box)
+    assert np.abs(s.points @ R.T + t - box).max() < 0.004
+
+
+def test_completion_puts_back_missing_and_disagreeing_points_and_leaves_the_rest():
+    rng = np.random.default_rng(12)
+    demos, names, box = _oven_like(rng)
+    shapes = object_shapes(demos, names)
+    T = _random_T(rng)
+    truth = np.vstack([se3.apply(T, box[None])[0], [[0.1, 0.2, 0.5]]])
+    seen = truth.copy()
+    seen[1] = np.nan  # not measured
+    seen[4] += [0.0, 0.0, 0.3]  # a depth that fell on the wall behind
+    conf = np.ones(7)
+    conf[5] = 0.1  # its group was not found: not trusted, replaced
+    done, replaced, residual = complete(seen, conf, shapes, ShapeParams())
+    assert replaced.tolist() == [False, True, False, False, True, True, False]
+    assert np.abs(done - truth).max() < 0.01
+    assert np.array_equal(done[[0, 2, 3, 6]], seen[[0, 2, 3, 6]])  # measured and agreeing: kept as measured
+    assert residual[4] > 0.25 and np.isnan(residual[1]) and np.isnan(residual[6])
+    # with only two agreeing points nothing can be trusted: the missing point stays missing
+    few = seen.copy()
+    few[[2, 3]] = np.nan
+    done, replaced, _ = complete(few, conf, shapes, ShapeParams())
+    assert not replaced.any() and np.isnan(done[1]).all()
 
 
 # ---------------------------------------------------------------- actions and episodes

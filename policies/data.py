@@ -80,6 +80,58 @@ def oriented(e: Episode, orient: str) -> Episode:
                    (R @ e.gravity).astype(np.float64))
 
 
+SWAP_TIPS = [3, 4, 5, 0, 1, 2, 6]  # an action (7,) with thumb and index exchanged
+
+
+def first_grasp_index(actions: np.ndarray) -> int:
+    """The first step (of actions (T, 7)) with the gripper closed, else the last step."""
+    closed = np.flatnonzero(actions[:, 6] > 0)
+    return int(closed[0]) if len(closed) else len(actions) - 1
+
+
+def object_relative_closing(episodes: list[Episode], point_names: list[str], min_agreement: float = 0.2
+                            ) -> tuple[list[Episode], dict]:
+    """The episodes with thumb and index exchanged where needed so that the closing direction (thumb -> index)
+    has one sign relative to the grasped object's own points.
+
+    A parallel gripper closes the same both ways, but a person's choice of the two flips with the object's
+    orientation (the hand turns the shorter way), a step the policy would have to learn and blurs near it.
+    The grasped object: the one whose points' centroid is nearest the fingertips at the first grasp, in most
+    episodes (it needs >= 3 points). Per episode m_e = (P_obj - mean) v (n,), v the unit thumb -> index
+    direction at the first grasp; the object-fixed reference a (n,) is the top right singular vector of the
+    stacked m_e (unchanged by any episode's flip); an episode with m_e . a < 0 is exchanged, for every step.
+    Rigid motions leave m_e as it is, so an augmented copy gets its source's choice. Episodes with
+    |m_e . a| < ``min_agreement`` |m_e| stay as labelled. Returns (episodes, info)."""
+    objects: dict[str, list[int]] = {}
+    for i, n in enumerate(point_names):
+        objects.setdefault(n.split("/", 1)[0], []).append(i)
+    if not episodes:
+        return episodes, {"object": None}
+    votes: dict[str, int] = {}
+    for e in episodes:
+        a = e.actions[first_grasp_index(e.actions)]
+        mid = 0.5 * (a[0:3] + a[3:6])
+        o = min(objects, key=lambda o: np.linalg.norm(e.object_points[objects[o]].mean(0) - mid))
+        votes[o] = votes.get(o, 0) + 1
+    obj = max(votes, key=votes.get)
+    idx = objects[obj]
+    if len(idx) < 3:
+        return episodes, {"object": obj, "skipped": f"the grasped object {obj!r} has {len(idx)} point(s)"}
+    m = []
+    for e in episodes:
+        a = e.actions[first_grasp_index(e.actions)].astype(float)
+        v = a[3:6] - a[0:3]
+        P = e.object_points[idx].astype(float)
+        m.append((P - P.mean(0)) @ (v / max(np.linalg.norm(v), 1e-9)))
+    m = np.array(m)  # (E, n)
+    ref = np.linalg.svd(m, full_matrices=False)[2][0]
+    proj = m @ ref
+    swap = proj < -min_agreement * np.linalg.norm(m, axis=1)
+    out = [Episode(e.episode_id, e.source, e.augmented, e.object_points, e.actions[:, SWAP_TIPS], e.gravity)
+           if sw else e for e, sw in zip(episodes, swap)]
+    return out, {"object": obj, "swapped": int(swap.sum()), "episodes": len(episodes)}
+
+
 def window(actions: np.ndarray, t: int, history: int, chunk: int) -> tuple[np.ndarray, np.ndarray]:
     """(history (h, 7) ending at step t, chunk (l, 7) of steps t+1 .. t+l), clamped at the ends."""
     T = len(actions)

@@ -4,6 +4,12 @@ At control step t the policy predicts the chunk for steps t+1 .. t+l. The action
 weighted mean of every prediction made for s by the chunks still covering it, with weight exp(-m i) where
 i = 0 is the oldest prediction (ACT, m = 0.01); the gripper is closed (+1) when the aggregated value is > 0.
 The executed action enters the history.
+
+A parallel gripper closes the same way along thumb -> index and index -> thumb, and the labels' choice
+between the two flips with the object's orientation (the person turns the hand the shorter way). So the
+mean is axial: a prediction whose thumb -> index vector points against the last executed one (or, at the
+first step, the oldest prediction's) enters with thumb and index swapped. Without it two chunks that chose
+opposite labellings average to a point and the gripper's yaw follows noise. ``axial=False``: plain means.
 """
 from __future__ import annotations
 
@@ -41,9 +47,10 @@ class Policy:
 class TemporalAggregator:
     """Overlapping chunks -> one action per step."""
 
-    def __init__(self, chunk: int, m: float = 0.01):
-        self.chunk, self.m = chunk, m
+    def __init__(self, chunk: int, m: float = 0.01, axial: bool = True):
+        self.chunk, self.m, self.axial = chunk, m, axial
         self.preds: dict[int, list[np.ndarray]] = {}  # step -> predictions, oldest first
+        self.last_half: np.ndarray | None = None  # (3,) the last executed action's index - thumb
 
     def add(self, step: int, chunk: np.ndarray) -> None:
         """``chunk`` (l, 7) predicted at ``step`` for steps step+1 .. step+l."""
@@ -56,7 +63,13 @@ class TemporalAggregator:
         if not ps:
             raise KeyError(f"no prediction covers step {step}")
         w = np.exp(-self.m * np.arange(len(ps)))
-        a = (w[:, None] * np.stack(ps)).sum(0) / w.sum()
+        P = np.stack(ps)
+        if self.axial:
+            ref = self.last_half if self.last_half is not None else P[0, 3:6] - P[0, 0:3]
+            flip = ((P[:, 3:6] - P[:, 0:3]) @ ref) < 0
+            P[flip] = P[flip][:, [3, 4, 5, 0, 1, 2, 6]]
+        a = (w[:, None] * P).sum(0) / w.sum()
+        self.last_half = a[3:6] - a[0:3]
         a[6] = 1.0 if a[6] > 0 else -1.0
         for s in [s for s in self.preds if s <= step]:
             del self.preds[s]  # nothing will ask for the past again

@@ -20,7 +20,7 @@ import torch
 
 from pipeline.hashing import code_fingerprint, hash_parts
 
-from .data import Samples, load_store, split_by_source
+from .data import Samples, load_store, object_relative_closing, split_by_source
 from .model import RELEASE, PointPolicy, PolicyConfig
 
 
@@ -40,6 +40,9 @@ class TrainConfig:
     checkpoint_every: int = 250
     threads: int = 2
     store: str = ""  # another store (e.g. one built with other object points); "" = datasets/<task>/dataset.zarr
+    # "object": thumb and index labels exchanged where needed so the closing direction has one sign relative
+    # to the grasped object (policies.data.object_relative_closing); "label": as the demonstrations are
+    closing_sign: str = "object"
 
 
 PRESETS = {"default": PolicyConfig(), "release": RELEASE}
@@ -116,6 +119,11 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
     torch.set_num_threads(tcfg.threads)
     rng = np.random.default_rng(tcfg.seed)
     eps = [e for e in store.episodes if tcfg.augmented or not e.augmented]
+    closing = {}
+    if tcfg.closing_sign == "object":
+        eps, closing = object_relative_closing(eps, store.point_names)
+    elif tcfg.closing_sign != "label":
+        raise ValueError(f"train closing_sign must be 'object' or 'label', got {tcfg.closing_sign!r}")
     tr_eps, va_eps = split_by_source(eps, tcfg.val_fraction, tcfg.seed)
     tr = Samples(tr_eps, pcfg.history, pcfg.chunk, pcfg.orient)
     va = Samples(va_eps, pcfg.history, pcfg.chunk, pcfg.orient) if va_eps else None
@@ -135,7 +143,8 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
                                                  "dataset": str(store_path), "dataset_key": store.content_key,
                                                  "task": store.task, "point_names": store.point_names,
                                                  "normalisation": "none (metres, first camera frame)",
-                                                 "train_episodes": len(tr_eps), "val_sources": len(va_eps)}, indent=1))
+                                                 "train_episodes": len(tr_eps), "val_sources": len(va_eps),
+                                                 "closing_sign": closing}, indent=1))
     model.train()
     bar = tqdm(range(start, tcfg.steps), initial=start, total=tcfg.steps, desc=f"train {store.task}", disable=not progress)
     t0, n0 = time.perf_counter(), 0

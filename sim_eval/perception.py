@@ -92,6 +92,9 @@ def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
     replaced."""
     from stages.shapes import complete
 
+    if not Path(store_path).exists():  # an oracle's evaluation before any dataset: nothing to learn shapes from
+        return PhonePoints(pts.points_cam, pts.names, pts.uv, pts.confidence,
+                           {**pts.groups, "shapes": {"replaced": [], "skipped": f"no store {store_path}"}})
     done, replaced, _ = complete(pts.points_cam, pts.confidence, store_shapes(str(store_path), tuple(pts.names)))
     groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r]}}
     return PhonePoints(done, pts.names, pts.uv, pts.confidence, groups)

@@ -50,6 +50,7 @@ class CorrespondenceParams:
     strong_sift_inliers: int = 30  # below it, NCC candidates compete with the SIFT homography
     candidates: int = 8  # NCC placements (best per 45-degree sector of rotation) refined by ECC
     colour_floor: float = 0.9  # un-centred colour NCC at or below this scores 0
+    max_scale_ratio: float = 10.0  # a homography's largest / smallest local area scale over the region
     min_confidence: float = 0.5  # a group below it fails the episode
 
     def data_files(self, dataset_dir: Path) -> list[Path]:
@@ -277,12 +278,27 @@ def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, cen
     return match_homography(pr, dr, np.array([k.pt for k in kt]) / up + [x0, y0], dt, p)
 
 
-def _plausible(H: np.ndarray, poly: np.ndarray, shape, max_scale: float = 3.0) -> bool:
-    """A homography that keeps the region convex, in the image and within a sane change of size."""
+def local_area_scale(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The determinant (K,) of the homography's Jacobian at each point uv (K, 2): how much it scales areas
+    there (negative: it folds the image)."""
+    h = np.c_[uv, np.ones(len(uv))] @ H.T  # (K, 3)
+    w = h[:, 2:3]
+    J = (H[None, :2, :2] * w[:, :, None] - h[:, :2, None] * H[None, 2:3, :2]) / (w[:, :, None] ** 2)
+    return np.linalg.det(J)
+
+
+def _plausible(H: np.ndarray, poly: np.ndarray, shape, max_scale: float = 3.0, max_scale_ratio: float = np.inf
+               ) -> bool:
+    """A homography that keeps the region convex, in the image, within a sane change of size, and whose
+    perspective does not vary its scale over the region by more than ``max_scale_ratio`` (a few matches on a
+    small region can fit a steep perspective that no view of a rigid plane gives)."""
     import cv2
 
     q = apply_homography(H, poly).astype(np.float32)
     if not np.isfinite(q).all() or not cv2.isContourConvex(q.reshape(-1, 1, 2)):
+        return False
+    d = local_area_scale(H, poly)
+    if not (d > 0).all() or d.max() > max_scale_ratio * d.min():
         return False
     a0, a1 = abs(cv2.contourArea(poly.astype(np.float32))), abs(cv2.contourArea(q))
     inside = (q[:, 0] > -5).all() and (q[:, 1] > -5).all() and (q[:, 0] < shape[1] + 5).all() and (q[:, 1] < shape[0] + 5).all()
@@ -327,7 +343,7 @@ def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
         tmask = full_mask[y0:y1 + 1, x0:x1 + 1]
         corners = np.array([[0, 0], [x1 - x0, 0], [x1 - x0, y1 - y0], [0, y1 - y0]], float)
         cands, how = [], ""
-        if H is not None and _plausible(H, poly, ref.shape):
+        if H is not None and _plausible(H, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
             cands.append((min(1.0, n_inl / 20.0), H))
             how = f"sift({n_inl} inliers)"
         if not cands or n_inl < p.strong_sift_inliers:
@@ -349,7 +365,7 @@ def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
                     continue
                 centres.append(c)
                 Hl, nl = local_sift_homography(pr, dr, img_g, c, radius, p, sift, exclude)
-                if Hl is not None and _plausible(Hl, poly, ref.shape):
+                if Hl is not None and _plausible(Hl, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
                     cands.append((min(1.0, nl / 20.0), Hl))
                     how += f"+local sift({nl})"
         cands = [(c, W @ _translate(x0, y0)) for c, W in cands]  # crop px -> image px

@@ -63,12 +63,32 @@ def test_temporal_aggregation_matches_a_hand_computed_weighted_mean():
     a3 = agg.action(3)
     assert np.isclose(a3[0], (w @ [3, 6, 9]) / w.sum())
     assert a3[6] == 1.0
-    agg2 = TemporalAggregator(chunk=3)
+    agg2 = TemporalAggregator(chunk=3, axial=False)
     agg2.add(0, c0); agg2.add(1, -c1)
     a2 = agg2.action(2)  # gripper: (-1 * w0 + -1 * w1) / sum < 0 -> open
     assert np.isclose(a2[0], (w[:2] @ [2, -5]) / w[:2].sum()) and a2[6] == -1.0
     with pytest.raises(KeyError):
         agg2.action(2)  # consumed
+
+
+def test_axial_aggregation_keeps_the_closing_axis_of_predictions_that_swap_thumb_and_index():
+    thumb, index = np.array([0.0, -0.02, 0.1]), np.array([0.0, 0.02, 0.1])
+    a = np.concatenate([thumb, index, [1.0]])
+    b = np.concatenate([index + [0.004, 0, 0], thumb + [0.004, 0, 0], [1.0]])  # the other labelling, shifted
+    for axial in (True, False):
+        agg = TemporalAggregator(chunk=2, axial=axial)
+        agg.add(0, np.stack([a, a]))
+        agg.add(1, np.stack([b, b]))
+        first = agg.action(1)  # one prediction: as it is
+        assert np.allclose(first, a)
+        mixed = agg.action(2)  # a and b, w = exp(-0.01 i)
+        w = np.exp(-0.01 * np.arange(2))
+        half = mixed[3:6] - mixed[0:3]
+        if axial:  # b enters swapped: the axis keeps its 4 cm length, the midpoint moves by b's shift
+            assert np.allclose(half, index - thumb)
+            assert np.isclose(0.5 * (mixed[0] + mixed[3]), w[1] * 0.004 / w.sum())
+        else:  # the plain mean of opposite labellings: almost no axis left
+            assert np.linalg.norm(half) < 0.001
 
 
 @pytest.mark.parametrize("frame,head,orient", [("hand", "mlp", "camera"), ("camera", "mlp", "camera"),
@@ -242,3 +262,38 @@ def test_closed_loop_check_finds_the_grasp_and_release_and_scores_a_perfect_poli
     ep = Episode("e", "e", False, np.zeros((2, 3), np.float32), acts.astype(np.float32))
     r = grasp_errors(Replay(), [ep])
     assert r["grasp_error_cm_median"] < 1e-6 and r["release_error_cm_median"] < 1e-6 and r["never_closed"] == 0
+
+
+def test_object_relative_closing_gives_one_sign_relative_to_the_grasped_object():
+    """A slice (4 corners) at random yaws, grasped across its width with the person's sign flipping at a
+    yaw threshold: after relabelling, thumb -> index points the same way relative to the slice's corners in
+    every episode, and rigidly moved copies keep their source's choice."""
+    from policies.data import Episode, object_relative_closing
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    corners = np.array([[-0.05, -0.025, 0], [-0.05, 0.025, 0], [0.05, -0.025, 0], [0.05, 0.025, 0]])
+    names = ["bread/fl", "bread/fr", "bread/bl", "bread/br", "plate/centre"]
+    eps, yaws = [], []
+    for k in range(40):
+        yaw = rng.uniform(-np.pi, np.pi)
+        R = Rotation.from_euler("z", yaw).as_matrix()
+        c = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), 0.5])
+        pts = np.vstack([corners @ R.T + c, [[0.3, 0.0, 0.5]]])
+        width = R[:, 1] * (1.0 if np.cos(yaw) > 0 else -1.0)  # the person's sign: a step in the yaw
+        mid = c + [0, 0, -0.01]
+        acts = np.zeros((6, 7))
+        acts[:, 0:3], acts[:, 3:6], acts[:, 6] = mid - 0.02 * width, mid + 0.02 * width, [-1, -1, 1, 1, 1, 1]
+        eps.append(Episode(f"e{k}", f"e{k}", False, pts.astype(np.float32), acts.astype(np.float32)))
+        yaws.append(yaw)
+        G = Rotation.random(random_state=k).as_matrix()  # an augmented copy, rigidly moved
+        eps.append(Episode(f"e{k}-a0", f"e{k}", True, (pts @ G.T + 0.1).astype(np.float32),
+                           np.c_[acts[:, :3] @ G.T + 0.1, acts[:, 3:6] @ G.T + 0.1, acts[:, 6]].astype(np.float32)))
+    out, info = object_relative_closing(eps, names)
+    assert info["object"] == "bread" and 0 < info["swapped"] < len(eps)
+    signs = [np.sign((e.actions[2, 3:6] - e.actions[2, 0:3]) @ (e.object_points[1] - e.object_points[0])) for e in out]
+    assert len(set(signs)) == 1  # one sign relative to the slice's own fl -> fr direction
+    before = [np.sign((e.actions[2, 3:6] - e.actions[2, 0:3]) @ (e.object_points[1] - e.object_points[0])) for e in eps]
+    assert len(set(before)) == 2  # the labels had both
+    for e0, e1 in zip(out, eps):  # only exchanged, never moved
+        assert np.allclose(0.5 * (e0.actions[:, :3] + e0.actions[:, 3:6]), 0.5 * (e1.actions[:, :3] + e1.actions[:, 3:6]))

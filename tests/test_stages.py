@@ -14,7 +14,7 @@ from sim_eval.hand import HandShape, keypoints_palm
 from sim_eval.record import RecordParams, rgb_camera
 from stages.actions import ActionParams, gripper_from_distance, moving_majority
 from stages.augment import AugmentParams, augment_episode
-from stages.correspondence import CorrespondenceParams, Labels, map_labels
+from stages.correspondence import CorrespondenceParams, Labels, _plausible, local_area_scale, map_labels
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
 from stages.hand_fusion import fuse_keypoints, kabsch, palm_frame
@@ -225,6 +225,23 @@ def test_epipolar_filter_removes_planted_outliers():
 # ---------------------------------------------------------------- correspondence and tracking on images
 def _labels(task="bread") -> Labels:
     return Labels.load(REPO / "datasets" / task / "labels.json")
+
+
+def test_local_area_scale_is_the_jacobian_determinant_and_rejects_steep_perspective():
+    uv = np.array([[10.0, 20.0], [200.0, 30.0], [180.0, 150.0], [15.0, 140.0]])
+    A = np.array([[1.2, 0.3, 5.0], [-0.2, 0.9, 7.0], [0.0, 0.0, 1.0]])
+    assert np.allclose(local_area_scale(A, uv), np.linalg.det(A[:2, :2]))  # affine: the same everywhere
+    H = np.array([[1.0, 0.1, 3.0], [0.05, 1.1, -2.0], [4e-4, -2e-4, 1.0]])
+    eps = 1e-5
+    for u, v in uv:  # against a numerical Jacobian
+        f = lambda x, y: (H @ [x, y, 1.0])[:2] / (H @ [x, y, 1.0])[2]  # noqa: E731
+        J = np.stack([(f(u + eps, v) - f(u - eps, v)) / (2 * eps), (f(u, v + eps) - f(u, v - eps)) / (2 * eps)], 1)
+        assert np.isclose(local_area_scale(H, np.array([[u, v]]))[0], np.linalg.det(J), rtol=1e-6)
+    steep = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1e-2, 0.0, 1.0]])  # far side ~20x smaller in area
+    shape = (480, 640)
+    assert _plausible(H, uv, shape, max_scale_ratio=10.0)
+    assert not _plausible(steep, uv, shape, max_scale_ratio=10.0)
+    assert _plausible(steep, uv, shape)  # without the bound it passes the older checks
 
 
 def test_labels_carry_through_a_known_image_warp():

@@ -75,7 +75,8 @@ def _bread_store(path: Path, n_src: int = 6, T: int = 25) -> None:
         eps[f"ep{s:03d}"] = ({"object_points": pts.astype(np.float32), "actions": a.astype(np.float32),
                               "gravity": np.array([0.0, 0.8, 0.6], np.float32)},
                              {"source_episode": f"ep{s:03d}", "augmentation": "none"})
-    write_store(path, eps, {"task": "bread", "content_key": "test-bread-v1", "point_names": [f"p{i}" for i in range(11)]})
+    names = json.loads((ROOT / "datasets/bread/labels.json").read_text())["point_names"]  # as the labels name them
+    write_store(path, eps, {"task": "bread", "content_key": "test-bread-v1", "point_names": names})
 
 
 def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
@@ -96,6 +97,7 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
     ep = json.loads((Path(r["dir"]) / "episodes/ep000.json").read_text())
     assert ep["actor"] == "policy" and ep["steps"] == 6, ep["reason"]
     assert len(ep["points_cam"]) == 11 and np.isfinite(ep["points_cam"]).all()
+    assert isinstance(ep["points_replaced"], list)  # the shapes completion ran on the store's shapes
     assert Path(ep["video"]).stat().st_size > 1000
     assert (Path(r["dir"]) / "report.md").read_text().count("| 0 |") == 1
     assert (Path(r["dir"]) / "points.png").exists()

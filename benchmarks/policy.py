@@ -4,9 +4,10 @@ For each task with a store: train each variant (cached by content: a trained run
 it on the same 15 evaluation scenes (cached per episode), printing successes, where the failures stopped,
 and the closed-loop grasp error in the store's frame (policies.closed_loop, held-out demonstrations):
 
-  release head + camera frame  : policy.head=mlp policy.orient=camera (the paper's head and frame)
-  pointer head + camera frame  : policy.orient=camera
-  pointer head + gravity frame : the default
+  release head + camera frame                    : policy.head=mlp policy.orient=camera (the paper's head and frame)
+  pointer head + camera frame                    : policy.orient=camera
+  pointer head + gravity frame, recorded labels  : train.closing_sign=label
+  pointer head + gravity frame, object closing sign : the default
 
 Every variant keeps the hand-relative inputs (policy.frame=hand) and the default training (3000 steps).
 """
@@ -18,7 +19,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 VARIANTS = {"release head + camera frame": ["policy.head=mlp", "policy.orient=camera"],
             "pointer head + camera frame": ["policy.head=pointer", "policy.orient=camera"],
-            "pointer head + gravity frame": ["policy.head=pointer", "policy.orient=gravity"]}
+            "pointer head + gravity frame, recorded labels": ["policy.head=pointer", "policy.orient=gravity",
+                                                              "train.closing_sign=label"],
+            "pointer head + gravity frame, object closing sign (default)": ["policy.head=pointer",
+                                                                            "policy.orient=gravity",
+                                                                            "train.closing_sign=object"]}
 
 
 def run(out: Path, tasks: tuple[str, ...] = ("bread", "oven", "fruit"), episodes: int = 15) -> dict:

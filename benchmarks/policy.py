@@ -9,7 +9,8 @@ and the closed-loop grasp error in the store's frame (policies.closed_loop, held
   pointer head + gravity frame, recorded labels  : train.closing_sign=label
   pointer head + gravity frame, object closing sign : the default
 
-Every variant keeps the hand-relative inputs (policy.frame=hand) and the default training (3000 steps).
+Every variant keeps the hand-relative inputs (policy.frame=hand) and the default training (3000 steps,
+train.closing_sign=object unless it says otherwise).
 """
 from __future__ import annotations
 

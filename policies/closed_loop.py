@@ -10,14 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .data import Episode
+from .data import Episode, first_close
 from .inference import Agent, Policy
-
-
-def first_close(actions: np.ndarray) -> int | None:
-    """actions (T, 7) -> the first step whose gripper value is closed (> 0), or None."""
-    idx = np.nonzero(actions[:, 6] > 0)[0]
-    return int(idx[0]) if len(idx) else None
 
 
 def first_release(actions: np.ndarray) -> int | None:

@@ -83,10 +83,10 @@ def oriented(e: Episode, orient: str) -> Episode:
 SWAP_TIPS = [3, 4, 5, 0, 1, 2, 6]  # an action (7,) with thumb and index exchanged
 
 
-def first_grasp_index(actions: np.ndarray) -> int:
-    """The first step (of actions (T, 7)) with the gripper closed, else the last step."""
-    closed = np.flatnonzero(actions[:, 6] > 0)
-    return int(closed[0]) if len(closed) else len(actions) - 1
+def first_close(actions: np.ndarray) -> int | None:
+    """actions (T, 7) -> the first step whose gripper value is closed (> 0), or None."""
+    idx = np.nonzero(actions[:, 6] > 0)[0]
+    return int(idx[0]) if len(idx) else None
 
 
 def object_relative_closing(episodes: list[Episode], point_names: list[str], min_agreement: float = 0.2
@@ -96,37 +96,38 @@ def object_relative_closing(episodes: list[Episode], point_names: list[str], min
 
     A parallel gripper closes the same both ways, but a person's choice of the two flips with the object's
     orientation (the hand turns the shorter way), a step the policy would have to learn and blurs near it.
-    The grasped object: the one whose points' centroid is nearest the fingertips at the first grasp, in most
-    episodes (it needs >= 3 points). Per episode m_e = (P_obj - mean) v (n,), v the unit thumb -> index
-    direction at the first grasp; the object-fixed reference a (n,) is the top right singular vector of the
-    stacked m_e (unchanged by any episode's flip); an episode with m_e . a < 0 is exchanged, for every step.
-    Rigid motions leave m_e as it is, so an augmented copy gets its source's choice. Episodes with
-    |m_e . a| < ``min_agreement`` |m_e| stay as labelled. Returns (episodes, info)."""
-    objects: dict[str, list[int]] = {}
-    for i, n in enumerate(point_names):
-        objects.setdefault(n.split("/", 1)[0], []).append(i)
+    The grasped object: the one whose points' centroid is nearest the fingertips at the first grasp (the
+    last step if none), in most episodes (it needs >= 3 points). Per episode m_e = (P_obj - mean) v (n,), v
+    the unit thumb -> index direction at the first grasp; the object-fixed reference a (n,) is the top right
+    singular vector of the stacked m_e (unchanged by any episode's flip); an episode with m_e . a < 0 is
+    exchanged, for every step. Rigid motions leave m_e as it is, so an augmented copy gets its source's
+    choice. Episodes with |m_e . a| < ``min_agreement`` |m_e| stay as labelled. Returns (episodes, info)."""
+    from stages.shapes import objects_of
+
     if not episodes:
         return episodes, {"object": None}
+    objects = objects_of(point_names)
+    grasps = []  # (E, 7) each episode's action at its first grasp
     votes: dict[str, int] = {}
     for e in episodes:
-        a = e.actions[first_grasp_index(e.actions)]
+        k = first_close(e.actions)
+        a = e.actions[len(e.actions) - 1 if k is None else k].astype(float)
         mid = 0.5 * (a[0:3] + a[3:6])
         o = min(objects, key=lambda o: np.linalg.norm(e.object_points[objects[o]].mean(0) - mid))
         votes[o] = votes.get(o, 0) + 1
+        grasps.append(a)
     obj = max(votes, key=votes.get)
     idx = objects[obj]
     if len(idx) < 3:
         return episodes, {"object": obj, "skipped": f"the grasped object {obj!r} has {len(idx)} point(s)"}
     m = []
-    for e in episodes:
-        a = e.actions[first_grasp_index(e.actions)].astype(float)
+    for e, a in zip(episodes, grasps):
         v = a[3:6] - a[0:3]
         P = e.object_points[idx].astype(float)
         m.append((P - P.mean(0)) @ (v / max(np.linalg.norm(v), 1e-9)))
     m = np.array(m)  # (E, n)
     ref = np.linalg.svd(m, full_matrices=False)[2][0]
-    proj = m @ ref
-    swap = proj < -min_agreement * np.linalg.norm(m, axis=1)
+    swap = m @ ref < -min_agreement * np.linalg.norm(m, axis=1)
     out = [Episode(e.episode_id, e.source, e.augmented, e.object_points, e.actions[:, SWAP_TIPS], e.gravity)
            if sw else e for e, sw in zip(episodes, swap)]
     return out, {"object": obj, "swapped": int(swap.sum()), "episodes": len(episodes)}

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .data import SWAP_TIPS
 from .frames import canonical_frame, from_canonical_action, to_canonical
 from .model import PointPolicy
 
@@ -67,7 +68,7 @@ class TemporalAggregator:
         if self.axial:
             ref = self.last_half if self.last_half is not None else P[0, 3:6] - P[0, 0:3]
             flip = ((P[:, 3:6] - P[:, 0:3]) @ ref) < 0
-            P[flip] = P[flip][:, [3, 4, 5, 0, 1, 2, 6]]
+            P[flip] = P[flip][:, SWAP_TIPS]
         a = (w[:, None] * P).sum(0) / w.sum()
         self.last_half = a[3:6] - a[0:3]
         a[6] = 1.0 if a[6] > 0 else -1.0

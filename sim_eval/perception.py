@@ -59,7 +59,7 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
 
 
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None, zoom: float = 1.0) -> PhonePoints:
+                          prompt: str | None, params=None) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); uv come back at the phone's resolution."""
@@ -73,7 +73,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     labels = Labels.load(Path(labels_file))
     cam_d = json.loads(Path(labels_file).read_text()).get("camera")
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
-    s = float(np.clip(zoom * ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
+    s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
     uv_s, conf, diag, _ = map_labels(labels, small, p)
     uv = (uv_s + 0.5) / s - 0.5

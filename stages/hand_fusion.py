@@ -12,6 +12,17 @@ over the 21 shared points: wrist, finger joints, tips, palm centre). That uses e
 rotation is far less noisy than one built from three of them. ``source="mps_landmarks"`` skips the model
 and uses MPS's own landmarks (reordered to OpenPose; the thumb CMC, which Aria lacks, is interpolated).
 
+MPS's placement carries an error that is constant over a demonstration (the simulated recordings: N(0, 8 mm)
+per axis, README "Simulated sensor errors"), which no per-frame fusion removes and which sets a floor of
+about 1.3 cm under the action labels. The hand model's placement is poor in each frame (centimetres
+laterally, several centimetres in depth) but has no such constant part, so over the ~100 frames of a
+demonstration the mean offset between the model's hand and MPS's hand measures MPS's constant error.
+``mps_offset`` estimates it as a Gaussian posterior: the model-minus-MPS offsets (failures beyond 3.5 sigma left out), their
+scatter as the per-frame covariance, an effective sample count that shrinks with their lag-1
+autocorrelation (a model whose errors persist over frames earns less trust), and a zero-mean prior of
+``mps_bias_sigma_m`` per axis on MPS's error. ``mps_bias_sigma_m = 0`` is the paper (MPS's placement as
+it is). Not in the paper.
+
 Short gaps of either source (up to ``max_gap_s``) are filled on SE(3) (palm pose slerp, hand-local shape
 linear); longer gaps stay invalid.
 
@@ -35,6 +46,9 @@ SOURCES = ("fused", "mps_landmarks")
 class HandFusionParams:
     source: str = "fused"  # fused | mps_landmarks
     max_gap_s: float = 0.2  # gaps up to this long are interpolated on SE(3)
+    # prior std per axis of MPS's constant placement error; 0 = the paper (no correction). Not in the paper.
+    mps_bias_sigma_m: float = 0.008
+    outlier_k: float = 3.5  # a frame whose offset lies further (Mahalanobis) is a model failure, left out
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -82,6 +96,38 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
     t = cd[..., 0, :] - np.einsum("...ij,...j->...i", R, cs[..., 0, :])
     return se3.make_T(R, t)
+
+
+def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5,
+               iterations: int = 5) -> tuple[np.ndarray, float]:
+    """MPS's constant placement error, from per-frame offsets ``offsets`` (N, 3) = model - MPS (any fixed
+    frame, metres, time order). Returns (the correction (3,) to add to MPS's placement, the effective
+    number of frames). The posterior mean of b under offsets_t = b + n_t, n_t ~ N(0, C) and
+    mean(n) ~ N(0, C / N_eff), with C the scatter of the frames within ``outlier_k`` (Mahalanobis; the others are the model's failures,
+    left out), and b ~ N(0, prior_sigma_m^2 I). N_eff = n_in (1 - rho) / (1 + rho), rho the mean lag-1
+    autocorrelation over the three axes of the kept frames' residuals (clipped to [0, 0.99])."""
+    d = np.asarray(offsets, float)
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise ValueError(f"mps_offset expects (N, 3) offsets, got {d.shape}")
+    if prior_sigma_m <= 0 or len(d) < 4:
+        return np.zeros(3), 0.0
+    mu = np.median(d, 0)
+    C = np.diag((1.4826 * np.median(np.abs(d - mu), 0)) ** 2 + 1e-10)  # a robust start
+    w = np.ones(len(d))
+    for _ in range(iterations):
+        r = d - mu
+        w = (np.sqrt(np.einsum("ni,ij,nj->n", r, np.linalg.inv(C), r)) < outlier_k).astype(float)
+        if w.sum() < 4:
+            return np.zeros(3), 0.0
+        mu = (w[:, None] * d).sum(0) / w.sum()
+        r = d - mu
+        C = (w[:, None] * r).T @ r / w.sum() + 1e-10 * np.eye(3)
+    r = w[:, None] * (d - mu)  # failures out, so that a few do not decide the autocorrelation
+    rho = float(np.clip(np.nan_to_num(np.mean([np.corrcoef(r[:-1, i], r[1:, i])[0, 1] for i in range(3)])), 0.0, 0.99))
+    n_eff = float(w.sum() * (1 - rho) / (1 + rho))
+    P = n_eff * np.linalg.inv(C)
+    b = np.linalg.solve(P + np.eye(3) / prior_sigma_m ** 2, P @ mu)
+    return b, n_eff
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -132,6 +178,11 @@ def hand_fusion(inputs, params: HandFusionParams) -> Output:
         valid &= ing["hand_valid"].astype(bool)
     if valid.sum() < 2:
         raise ValueError(f"episode {inputs.episode_id}: the hand is valid in {int(valid.sum())} frames, need >= 2")
+    correction, n_eff = np.zeros(3), 0.0
+    if params.source == "fused":
+        offsets = openpose_to_aria(kp_model[valid]).mean(1) - lm_cam[valid].mean(1)
+        correction, n_eff = mps_offset(offsets, params.mps_bias_sigma_m, params.outlier_k)
+        lm_cam = lm_cam + correction
     kp_cam = np.where(valid[:, None, None], hand_in_cam(kp_model, lm_cam, params.source), 0.0)
     safe = np.where(valid[:, None, None], kp_cam, kp_cam[np.argmax(valid)])  # finite maths on invalid frames
     T_cam_palm = palm_frame(safe)
@@ -143,5 +194,6 @@ def hand_fusion(inputs, params: HandFusionParams) -> Output:
     kp_cam0[~valid] = np.nan
     return Output(arrays={"kp_cam0": kp_cam0, "valid": valid, "T_cam0_palm": T_cam0_palm, "filled": filled},
                   attrs={"source": params.source, "valid_frames": int(valid.sum()), "filled_frames": int(filled.sum()),
+                         "mps_correction_cam_m": [float(c) for c in correction], "mps_correction_n_eff": n_eff,
                          "frames": int(len(valid))})
 

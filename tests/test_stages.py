@@ -17,7 +17,7 @@ from stages.augment import AugmentParams, augment_episode
 from stages.correspondence import CorrespondenceParams, Labels, _plausible, local_area_scale, map_labels
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
-from stages.hand_fusion import fuse_keypoints, kabsch, palm_frame
+from stages.hand_fusion import fuse_keypoints, kabsch, mps_offset, palm_frame
 from stages.outliers import mad_reject
 from stages.shapes import ShapeParams, complete, object_shapes
 from stages.shapes import kabsch as kabsch_rt
@@ -69,6 +69,34 @@ def test_kabsch_recovers_a_rigid_transform():
     P = rng.normal(size=(4, 21, 3))
     G = np.stack([_random_T(rng) for _ in range(4)])
     assert np.allclose(kabsch(P, se3.apply(G, P)), G, atol=1e-10)
+
+
+def test_mps_offset_recovers_a_constant_placement_error_from_noisy_model_offsets():
+    """offsets_t = model - MPS = -bias + lateral 2 cm / depth 8 cm noise (the hand model's), 100 frames."""
+    rng = np.random.default_rng(3)
+    errs, priors = [], []
+    for _ in range(200):
+        bias = rng.normal(0, 0.008, 3)
+        n = rng.normal(0, 1, (100, 3)) * [0.02, 0.02, 0.08]
+        n[rng.random(100) < 0.05] += rng.normal(0, 0.5, 3)  # gross failures of the model
+        correction, n_eff = mps_offset(n - bias, prior_sigma_m=0.008)
+        assert 60 < n_eff <= 100  # the failures (5 %) are left out
+        errs.append(np.linalg.norm(correction + bias))
+        priors.append(np.linalg.norm(bias))
+    # the posterior halves the error or better: lateral axes to ~2 mm, depth to ~6 mm
+    assert np.median(errs) < 0.5 * np.median(priors)
+    assert np.all(mps_offset(rng.normal(size=(50, 3)), prior_sigma_m=0.0)[0] == 0.0)  # the paper: none
+
+
+def test_mps_offset_trusts_persistent_model_errors_less():
+    """A random walk (errors that persist over frames) has few effective samples: the correction shrinks."""
+    rng = np.random.default_rng(4)
+    white = rng.normal(0, 0.02, (200, 3))
+    walk = np.cumsum(rng.normal(0, 0.004, (200, 3)), 0)
+    _, n_white = mps_offset(white + 0.01, 0.008)
+    c_walk, n_walk = mps_offset(walk - walk.mean(0) + 0.01, 0.008)
+    assert n_white > 150 and n_walk < 10
+    assert np.linalg.norm(c_walk) < np.linalg.norm(mps_offset(white + 0.01, 0.008)[0])
 
 
 def _oven_like(rng, n_demos=20, noise=0.003):

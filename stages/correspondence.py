@@ -52,6 +52,13 @@ class CorrespondenceParams:
     colour_floor: float = 0.9  # un-centred colour NCC at or below this scores 0
     max_scale_ratio: float = 10.0  # a homography's largest / smallest local area scale over the region
     min_confidence: float = 0.5  # a group below it fails the episode
+    # per-point refinement (not in the paper): each label's reference patch, warped by its group's homography,
+    # is searched for around where the homography put it. A planar map misplaces points off its plane (a
+    # handle over a door) and points where it is wrong locally; the patch finds the point itself.
+    refine_half_px: int = 5  # patch half-size at 512 px width; 0 = no refinement (the paper)
+    refine_search_px: int = 6  # largest shift searched, at 512 px width
+    refine_min_ncc: float = 0.7  # the patch must correlate at least this well where it is found
+    refine_margin: float = 0.05  # and this much better than anywhere > 2 px away (no bar or edge slides)
 
     def data_files(self, dataset_dir: Path) -> list[Path]:
         """The files this stage reads besides its inputs (their content enters the stage's key)."""
@@ -414,6 +421,45 @@ def ordered_names(labels: Labels, prompt: str | None) -> tuple[list[str], list[s
     return src + rest, dst + rest
 
 
+def refine_points(ref_g: np.ndarray, W: np.ndarray, img_g: np.ndarray, uv: np.ndarray, p: CorrespondenceParams,
+                  exclude: np.ndarray | None = None) -> np.ndarray:
+    """Shift (N, 2) px that moves each point ``uv`` (N, 2) of ``img_g`` to where the reference ``ref_g``
+    around it, warped by the homography ``W`` (reference -> image), correlates best (normalised
+    cross-correlation, parabolic sub-pixel peak). Zero where the patch is flat, leaves the image, touches
+    ``exclude`` (the hand), correlates below ``refine_min_ncc`` or has a rival peak within ``refine_margin``."""
+    import cv2
+
+    shift = np.zeros((len(uv), 2))
+    scale = img_g.shape[1] / 512.0
+    half, search = int(round(p.refine_half_px * scale)), int(round(p.refine_search_px * scale))
+    if half <= 0 or search <= 0:
+        return shift
+    H, Wd = img_g.shape
+    warped = cv2.warpPerspective(ref_g.astype(np.float32), W, (Wd, H), flags=cv2.INTER_LINEAR, borderValue=-1.0)
+    img = img_g.astype(np.float32)
+    for n, (x, y) in enumerate(np.round(uv).astype(int)):
+        lo, hi = half + search, half + search + 1
+        if not (lo <= x < Wd - hi and lo <= y < H - hi):
+            continue
+        tmpl = warped[y - half:y + half + 1, x - half:x + half + 1]
+        area = img[y - lo:y + hi, x - lo:x + hi]
+        if (tmpl < 0).any() or tmpl.std() < 3.0 or (exclude is not None and exclude[y - lo:y + hi, x - lo:x + hi].any()):
+            continue
+        r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(r)
+        rival = r.copy()
+        rival[max(by - 2, 0):by + 3, max(bx - 2, 0):bx + 3] = -1.0
+        if best < p.refine_min_ncc or rival.max() > best - p.refine_margin:
+            continue
+        sub = []
+        for a, b, c in ((r[by, bx - 1], r[by, bx], r[by, bx + 1]) if 0 < bx < r.shape[1] - 1 else (0, 0, 0),
+                        (r[by - 1, bx], r[by, bx], r[by + 1, bx]) if 0 < by < r.shape[0] - 1 else (0, 0, 0)):
+            d = a - 2 * b + c
+            sub.append(0.5 * (a - c) / d if d < 0 else 0.0)
+        shift[n] = [bx + sub[0] - search, by + sub[1] - search]
+    return shift
+
+
 def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
                exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
     """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
@@ -423,6 +469,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     matches = BACKENDS[p.backend](labels, image, p, exclude)
     import cv2
 
+    ref_g, img_g = _gray(labels.image), _gray(image)
     uv = np.full((len(labels.point_names), 2), np.nan)
     conf = np.zeros(len(labels.point_names))
     radius = np.full(len(labels.point_names), np.nan)
@@ -432,6 +479,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
             continue
         idx = [labels.point_names.index(n) for n in pts]
         uv[idx] = apply_homography(m.W, np.array([labels.points[n] for n in pts]))
+        uv[idx] += refine_points(ref_g, m.W, img_g, uv[idx], p, exclude)
         conf[idx] = m.confidence
         area = abs(cv2.contourArea(apply_homography(m.W, labels.regions[g]).astype(np.float32)))
         radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it

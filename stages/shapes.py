@@ -1,7 +1,9 @@
 """``shapes`` (fan-in): rigid object shapes. Each object's labelled points keep their layout from scene to
 scene, so a point that could not be measured (no valid view, too little motion; on the robot's phone: a part
 seen at a grazing angle, a depth that fell on the wall behind) or that disagrees with the others is put back
-by fitting the object's mean shape to the points that agree.
+by fitting the object's mean shape to the points that agree. With ``refit`` (the default) every point of a
+fitted object takes the fit's position: one rigid placement estimated from all agreeing points is less noisy
+than each point alone.
 
 The mean shape is learnt from the demonstrations themselves (no ground truth): per object (the prefix of a
 point name, ``oven/top_fl`` -> ``oven``), generalised Procrustes alignment of the demonstrations in which
@@ -34,6 +36,9 @@ class ShapeParams:
     min_inliers: int = 3  # non-collinear points that must agree before the shape is trusted
     min_spread_m: float = 0.01  # the agreeing points' second singular value (not collinear)
     replace_m: float = 0.02  # a placed point farther than this from the fitted shape is replaced
+    # every point of a fitted object takes the fit's position: the rigid fit over the agreeing points
+    # averages their errors (measured: bread 8.6 -> 8.0 mm, oven 14.4 -> 11.6 mm). False: only the replaced
+    refit: bool = True
 
 
 @dataclass
@@ -88,9 +93,10 @@ def complete(points: np.ndarray, confidence: np.ndarray, shapes: dict[str, Objec
     Per object: among the placed points (finite, confidence >= ``min_confidence``), the largest set that one
     rigid placement of the shape explains within ``inlier_m`` (every 3-point hypothesis, then a refit on its
     inliers); with at least ``min_inliers`` non-collinear agreeing points, every unplaced point, and every
-    placed one farther than ``replace_m`` from the fit, takes the shape's position. Returns the points, a mask
-    (N,) of the points so replaced, and each placed point's distance (N,) from the fitted shape (NaN: not
-    placed, or its object was not fitted)."""
+    placed one farther than ``replace_m`` from the fit, takes the shape's position (with ``refit``, every
+    point of the object does: the fit averages the agreeing points' errors). Returns the points, a mask
+    (N,) of the points replaced (unplaced or disagreeing), and each placed point's distance (N,) from the
+    fitted shape (NaN: not placed, or its object was not fitted)."""
     p = p or ShapeParams()
     out = np.array(points, float, copy=True)
     replaced = np.zeros(len(out), bool)
@@ -107,7 +113,8 @@ def complete(points: np.ndarray, confidence: np.ndarray, shapes: dict[str, Objec
         res = np.linalg.norm(shape.points @ R.T + t - obs, axis=1)
         residual[idx] = np.where(placed, res, np.nan)
         fill = ~placed | ~(res <= p.replace_m)
-        out[idx[fill]] = shape.points[fill] @ R.T + t
+        moved = np.ones_like(fill) if p.refit else fill
+        out[idx[moved]] = shape.points[moved] @ R.T + t
         replaced[idx[fill]] = True
     return out, replaced, residual
 

@@ -14,7 +14,8 @@ from sim_eval.hand import HandShape, keypoints_palm
 from sim_eval.record import RecordParams, rgb_camera
 from stages.actions import ActionParams, gripper_from_distance, moving_majority
 from stages.augment import AugmentParams, augment_episode
-from stages.correspondence import CorrespondenceParams, Labels, _plausible, local_area_scale, map_labels
+from stages.correspondence import (CorrespondenceParams, Labels, _plausible, apply_homography, local_area_scale, map_labels,
+                                   refine_points)
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
 from stages.hand_fusion import fuse_keypoints, kabsch, mps_offset, palm_frame
@@ -136,16 +137,35 @@ def test_completion_puts_back_missing_and_disagreeing_points_and_leaves_the_rest
     seen[4] += [0.0, 0.0, 0.3]  # a depth that fell on the wall behind
     conf = np.ones(7)
     conf[5] = 0.1  # its group was not found: not trusted, replaced
-    done, replaced, residual = complete(seen, conf, shapes, ShapeParams())
+    done, replaced, residual = complete(seen, conf, shapes, ShapeParams(refit=False))
     assert replaced.tolist() == [False, True, False, False, True, True, False]
     assert np.abs(done - truth).max() < 0.01
     assert np.array_equal(done[[0, 2, 3, 6]], seen[[0, 2, 3, 6]])  # measured and agreeing: kept as measured
+    refit, replaced_refit, _ = complete(seen, conf, shapes, ShapeParams())  # the default: all from the fit
+    assert np.array_equal(replaced_refit, replaced) and np.abs(refit - truth).max() < 0.01
+    assert np.array_equal(refit[6], seen[6])  # a point without a shape stays as measured
     assert residual[4] > 0.25 and np.isnan(residual[1]) and np.isnan(residual[6])
     # with only two agreeing points nothing can be trusted: the missing point stays missing
     few = seen.copy()
     few[[2, 3]] = np.nan
     done, replaced, _ = complete(few, conf, shapes, ShapeParams())
     assert not replaced.any() and np.isnan(done[1]).all()
+
+
+def test_refit_averages_the_errors_of_the_agreeing_points():
+    """Measured points with 8 mm of noise each: the fitted shape (from 40 demonstrations) is closer to the truth."""
+    rng = np.random.default_rng(13)
+    demos, names, box = _oven_like(rng, n_demos=40, noise=0.008)
+    shapes = object_shapes(demos, names)
+    before, after = [], []
+    for _ in range(50):
+        truth = np.vstack([se3.apply(_random_T(rng), box[None])[0], [[0.1, 0.2, 0.5]]])
+        seen = truth + np.vstack([rng.normal(0, 0.008, (6, 3)), np.zeros((1, 3))])
+        done, replaced, _ = complete(seen, np.ones(7), shapes, ShapeParams(inlier_m=0.05, replace_m=0.05))
+        assert not replaced.any()
+        before.append(np.linalg.norm(seen - truth, axis=1)[:6].mean())
+        after.append(np.linalg.norm(done - truth, axis=1)[:6].mean())
+    assert np.mean(after) < 0.8 * np.mean(before)
 
 
 # ---------------------------------------------------------------- actions and episodes
@@ -285,6 +305,34 @@ def test_labels_carry_through_a_known_image_warp():
     err = np.linalg.norm(uv - truth, axis=1)
     assert np.median(err) < 0.5 and err.max() < 1.5, (err, diag)
     assert (conf > 0.5).all()
+
+
+def test_point_refinement_finds_points_that_the_homography_misplaced_and_leaves_flat_patches():
+    import cv2
+
+    lab = _labels()
+    ref_g = cv2.cvtColor(lab.image, cv2.COLOR_RGB2GRAY)
+    H = cv2.getRotationMatrix2D((256, 256), 10.0, 1.05)
+    H[:, 2] += [5.0, 3.0]
+    img_g = cv2.warpAffine(ref_g, H, (512, 512), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    pts = np.array([lab.points[n] for n in lab.point_names])
+    truth = pts @ H[:, :2].T + H[:, 2]
+    # the homography used is off by (2.6, -1.8) px: as for a point off its group's plane
+    W = np.vstack([H, [0, 0, 1]])
+    W_off = np.array([[1, 0, 2.6], [0, 1, -1.8], [0, 0, 1.0]]) @ W
+    uv = apply_homography(W_off, pts)
+    shift = refine_points(ref_g, W_off, img_g, uv, CorrespondenceParams())
+    textured = np.linalg.norm(shift, axis=1) > 0
+    assert textured.mean() > 0.5
+    err = np.linalg.norm(uv + shift - truth, axis=1)[textured]  # from 3.2 px (parabolic sub-pixel peak)
+    assert np.median(err) < 0.35 and err.max() < 0.8
+    assert np.allclose(shift[~textured], 0.0)
+    # a flat image: nothing to refine on; a vertical bar: it could slide along it, so it is left alone
+    assert np.all(refine_points(np.full_like(ref_g, 128), W_off, np.full_like(img_g, 128), uv, CorrespondenceParams()) == 0)
+    bar = np.full((512, 512), 60, np.uint8)
+    bar[:, 250:256] = 220
+    assert np.all(refine_points(bar, np.eye(3), bar, np.array([[253.0, 256.0]]), CorrespondenceParams()) == 0)
+    assert np.all(refine_points(ref_g, W_off, img_g, uv, CorrespondenceParams(refine_half_px=0)) == 0)  # the paper
 
 
 def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():

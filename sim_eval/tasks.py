@@ -301,8 +301,8 @@ LEMON = _fruit("lemon", "a lemon", (0.035, 0.025, 0.025))
 LIME = _fruit("lime", "a lime", (0.024, 0.024, 0.023))
 TANGERINE = _fruit("tangerine", "a tangerine", (0.028, 0.028, 0.024))
 _BOWL_WALLS = tuple(
-    Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture=f"bowl_wall{k}", euler=(0, 0, a))
-    for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False)))  # 12 looks: the rim's rotation shows
+    Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture="bowl", euler=(0, 0, a))
+    for a in np.linspace(0, 2 * np.pi, 12, endpoint=False))
 BOWL = ObjectSpec(
     "bowl", "a bowl",
     (Geom("cylinder", (0.1, 0.005), (0, 0, 0.005), texture="bowl"),) + _BOWL_WALLS,

@@ -245,9 +245,12 @@ OVEN = ObjectSpec(
           Geom("box", (0.012, 0.006, 0.006), (-0.022, 0.05, 0.175), rgba=(0.6, 0.6, 0.6, 1)),
           Geom("box", (0.012, 0.006, 0.006), (-0.022, -0.13, 0.175), rgba=(0.6, 0.6, 0.6, 1))),
     door_hinge=(-_OV["dx"], 0.0, 0.04),
-    # keypoints lie on visible surfaces (a tracked pixel is a surface point): the handle's front, not its axis
+    # keypoints lie on visible surfaces (a tracked pixel is a surface point): the handle's front, not its axis.
+    # The door's two points sit 2.5 cm in from its sides and 8 cm up, as the top's sit inside its corners: at the
+    # door's top corners half of a patch was the body or the wall behind, moving with parallax (measured: door_tl
+    # +16.6 mm along the ray), and just under the handle its ends, 2.7 cm proud, cover them from above
     door_keypoints={"handle_l": (-0.043, -0.14, 0.175), "handle_r": (-0.043, 0.06, 0.175),
-                    "door_tl": (-0.016, -0.18, 0.20), "door_tr": (-0.016, 0.10, 0.20), "handle_c": (-0.043, -0.04, 0.175)},
+                    "door_tl": (-0.016, -0.155, 0.08), "door_tr": (-0.016, 0.075, 0.08), "handle_c": (-0.043, -0.04, 0.175)},
     radius=0.2,
 )
 HANDLE_LOCAL = np.array([-0.035, -0.04, 0.175])  # door frame

@@ -421,6 +421,12 @@ def ordered_names(labels: Labels, prompt: str | None) -> tuple[list[str], list[s
     return src + rest, dst + rest
 
 
+def _parabola_peak(left: float, centre: float, right: float) -> float:
+    """Sub-pixel offset of a maximum from three samples around it (0 where they do not bend down)."""
+    d = left - 2.0 * centre + right
+    return 0.5 * (left - right) / d if d < 0 else 0.0
+
+
 def refine_points(ref_g: np.ndarray, W: np.ndarray, img_g: np.ndarray, uv: np.ndarray, p: CorrespondenceParams,
                   exclude: np.ndarray | None = None) -> np.ndarray:
     """Shift (N, 2) px that moves each point ``uv`` (N, 2) of ``img_g`` to where the reference ``ref_g``
@@ -435,28 +441,26 @@ def refine_points(ref_g: np.ndarray, W: np.ndarray, img_g: np.ndarray, uv: np.nd
     if half <= 0 or search <= 0:
         return shift
     H, Wd = img_g.shape
-    warped = cv2.warpPerspective(ref_g.astype(np.float32), W, (Wd, H), flags=cv2.INTER_LINEAR, borderValue=-1.0)
-    img = img_g.astype(np.float32)
+    img = img_g.astype(np.float32, copy=False)
+    warped = cv2.warpPerspective(ref_g.astype(np.float32, copy=False), W, (Wd, H), flags=cv2.INTER_LINEAR,
+                                 borderValue=-1.0)
+    lo, hi = half + search, half + search + 1  # the searched area around a point
     for n, (x, y) in enumerate(np.round(uv).astype(int)):
-        lo, hi = half + search, half + search + 1
         if not (lo <= x < Wd - hi and lo <= y < H - hi):
             continue
         tmpl = warped[y - half:y + half + 1, x - half:x + half + 1]
-        area = img[y - lo:y + hi, x - lo:x + hi]
-        if (tmpl < 0).any() or tmpl.std() < 3.0 or (exclude is not None and exclude[y - lo:y + hi, x - lo:x + hi].any()):
+        on_hand = exclude is not None and exclude[y - lo:y + hi, x - lo:x + hi].any()
+        if (tmpl < 0).any() or tmpl.std() < 3.0 or on_hand:
             continue
-        r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
+        r = cv2.matchTemplate(img[y - lo:y + hi, x - lo:x + hi], tmpl, cv2.TM_CCOEFF_NORMED)
         _, best, _, (bx, by) = cv2.minMaxLoc(r)
         rival = r.copy()
         rival[max(by - 2, 0):by + 3, max(bx - 2, 0):bx + 3] = -1.0
         if best < p.refine_min_ncc or rival.max() > best - p.refine_margin:
             continue
-        sub = []
-        for a, b, c in ((r[by, bx - 1], r[by, bx], r[by, bx + 1]) if 0 < bx < r.shape[1] - 1 else (0, 0, 0),
-                        (r[by - 1, bx], r[by, bx], r[by + 1, bx]) if 0 < by < r.shape[0] - 1 else (0, 0, 0)):
-            d = a - 2 * b + c
-            sub.append(0.5 * (a - c) / d if d < 0 else 0.0)
-        shift[n] = [bx + sub[0] - search, by + sub[1] - search]
+        dx = _parabola_peak(r[by, bx - 1], r[by, bx], r[by, bx + 1]) if 0 < bx < r.shape[1] - 1 else 0.0
+        dy = _parabola_peak(r[by - 1, bx], r[by, bx], r[by + 1, bx]) if 0 < by < r.shape[0] - 1 else 0.0
+        shift[n] = [bx + dx - search, by + dy - search]
     return shift
 
 
@@ -469,7 +473,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     matches = BACKENDS[p.backend](labels, image, p, exclude)
     import cv2
 
-    ref_g, img_g = _gray(labels.image), _gray(image)
+    ref_g, img_g = _gray(labels.image).astype(np.float32), _gray(image).astype(np.float32)  # once, for every group
     uv = np.full((len(labels.point_names), 2), np.nan)
     conf = np.zeros(len(labels.point_names))
     radius = np.full(len(labels.point_names), np.nan)

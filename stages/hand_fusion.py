@@ -17,9 +17,9 @@ per axis, README "Simulated sensor errors"), which no per-frame fusion removes a
 about 1.3 cm under the action labels. The hand model's placement is poor in each frame (centimetres
 laterally, several centimetres in depth) but has no such constant part, so over the ~100 frames of a
 demonstration the mean offset between the model's hand and MPS's hand measures MPS's constant error.
-``mps_offset`` estimates it as a Gaussian posterior: the model-minus-MPS offsets (failures beyond 3.5 sigma left out), their
-scatter as the per-frame covariance, an effective sample count that shrinks with their lag-1
-autocorrelation (a model whose errors persist over frames earns less trust), and a zero-mean prior of
+``mps_offset`` estimates it as a Gaussian posterior: the model-minus-MPS offsets (failures beyond 3.5 sigma
+left out), their scatter as the per-frame covariance, an effective sample count that shrinks with their
+lag-1 autocorrelation (a model whose errors persist over frames earns less trust), and a zero-mean prior of
 ``mps_bias_sigma_m`` per axis on MPS's error. ``mps_bias_sigma_m = 0`` is the paper (MPS's placement as
 it is). Not in the paper.
 
@@ -103,9 +103,10 @@ def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5
     """MPS's constant placement error, from per-frame offsets ``offsets`` (N, 3) = model - MPS (any fixed
     frame, metres, time order). Returns (the correction (3,) to add to MPS's placement, the effective
     number of frames). The posterior mean of b under offsets_t = b + n_t, n_t ~ N(0, C) and
-    mean(n) ~ N(0, C / N_eff), with C the scatter of the frames within ``outlier_k`` (Mahalanobis; the others are the model's failures,
-    left out), and b ~ N(0, prior_sigma_m^2 I). N_eff = n_in (1 - rho) / (1 + rho), rho the mean lag-1
-    autocorrelation over the three axes of the kept frames' residuals (clipped to [0, 0.99])."""
+    mean(n) ~ N(0, C / N_eff), with C the scatter of the frames within ``outlier_k`` (Mahalanobis; the
+    others are the model's failures, left out), and b ~ N(0, prior_sigma_m^2 I). N_eff = n_in (1 - rho) /
+    (1 + rho), rho the mean lag-1 autocorrelation over the three axes of the kept frames' residuals
+    (clipped to [0, 0.99])."""
     d = np.asarray(offsets, float)
     if d.ndim != 2 or d.shape[1] != 3:
         raise ValueError(f"mps_offset expects (N, 3) offsets, got {d.shape}")
@@ -123,7 +124,8 @@ def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5
         r = d - mu
         C = (w[:, None] * r).T @ r / w.sum() + 1e-10 * np.eye(3)
     r = w[:, None] * (d - mu)  # failures out, so that a few do not decide the autocorrelation
-    rho = float(np.clip(np.nan_to_num(np.mean([np.corrcoef(r[:-1, i], r[1:, i])[0, 1] for i in range(3)])), 0.0, 0.99))
+    lag1 = np.mean([np.corrcoef(r[:-1, i], r[1:, i])[0, 1] for i in range(3)])
+    rho = float(np.clip(np.nan_to_num(lag1), 0.0, 0.99))
     n_eff = float(w.sum() * (1 - rho) / (1 + rho))
     P = n_eff * np.linalg.inv(C)
     b = np.linalg.solve(P + np.eye(3) / prior_sigma_m ** 2, P @ mu)

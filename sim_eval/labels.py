@@ -9,7 +9,9 @@ and the labels are the true keypoints projected into it. Writes ``datasets/<task
      "groups": {name: [point, ...]}    # points matched together (one object, or one planar part of it)
      "points": {point: [u, v]},        # pixels in the reference image
      "regions": {group: [[u, v], ...]}, # polygon of each group on the reference image
-     "prompt_objects": [...]}          # optional: objects the prompt chooses between (fruit)
+     "prompt_objects": [...],          # optional: objects the prompt chooses between (fruit)
+     "views": [{"image", "groups", "points", "regions"}, ...]}  # optional: further reference frames
+                                       # labelling some groups again, seen from other sides
 
     python -m sim_eval.labels --task bread
 """
@@ -36,6 +38,11 @@ GROUPS = {
               "bowl": ["bowl/centre", "bowl/rim_n", "bowl/rim_s", "bowl/rim_e", "bowl/rim_w"]},
 }
 PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
+# groups labelled on further reference frames (the next reserved seeds), and how many: the bowl is a 3D
+# object seen from a different side in each demonstration, and one view's homography cannot carry its
+# points to another side (measured on 16 demonstrations: the bowl's correspondence error 11.1 px with
+# the one reference, 2.0 px with the best of 8 views by region correlation)
+EXTRA_VIEWS = {"fruit": (("bowl",), 7)}
 # a part whose region is its surface's outline (object frame), not the hull of its points: the oven's top
 # points sit inside its corners, and their hull would leave the matcher a third of the top
 def _box_top_outline(spec) -> list[tuple[float, float, float]]:
@@ -74,14 +81,15 @@ def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512) -> dict:
+def _reference(task: str, seed: int, width: int):
+    """The first frame (H, W, 3) BGR of the recording with ``seed``, its camera, the object poses (world)
+    and every true keypoint in that frame's camera: (img, cam, poses, names, pts_cam)."""
     import cv2
 
     from pipeline import se3
     from pipeline.camera import Camera
 
     from .record import RecordParams, record_episode
-    from .tasks import get_task
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "ref"
@@ -92,11 +100,51 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
         ok, img = cap.read()
         cap.release()
     if not ok:
-        raise RuntimeError("could not read the reference frame")
+        raise RuntimeError(f"could not read the reference frame of seed {seed}")
     cam = Camera.from_dict(meta["camera"])
     kw = meta["demos"][0]["keypoints_world_t0"]
     names = meta["point_names"]
-    pts_cam = se3.apply(se3.inv(gt["T_world_cam"][0]), np.array([kw[n] for n in names])[None])[0]
+    T_cam_world = se3.inv(gt["T_world_cam"][0])
+    pts_cam = se3.apply(T_cam_world, np.array([kw[n] for n in names])[None])[0]
+    poses = {k: T_cam_world @ np.array(v) for k, v in meta["demos"][0]["object_poses_t0"].items()}  # camera frame
+    return img, cam, poses, names, pts_cam
+
+
+def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut: dict) -> dict:
+    """The region of each group on a reference image (what the matcher compares): a whole object's
+    silhouette, a part's outline, or the hull of a part's points (three or more)."""
+    import cv2
+
+    from .tasks import get_task
+
+    spec = get_task(task)
+    spec_names = {o.name for o in spec.objects}
+    regions = {}
+    for g, pts in groups.items():
+        if g in spec_names:
+            q, ok = cam.project(silhouette_world(spec.spec(g), poses_cam[g]))
+            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
+        elif g in PART_OUTLINES:
+            obj, outline_of = PART_OUTLINES[g]
+            outline = np.array(outline_of(spec.spec(obj)), float)
+            q, ok = cam.project(outline @ poses_cam[obj][:3, :3].T + poses_cam[obj][:3, 3])
+            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
+        elif len(pts) >= 3:
+            hull = cv2.convexHull(np.array([lut[p] for p in pts]).astype(np.float32))[:, 0]
+        else:
+            raise RuntimeError(f"labels group {g!r} of {task}: a part needs >= 3 points, or name a whole object")
+        regions[g] = [[round(float(u), 2), round(float(v), 2)] for u, v in hull]
+    return regions
+
+
+def _uv_json(names, uv) -> dict:
+    return {n: [round(float(u), 2), round(float(v), 2)] for n, (u, v) in zip(names, uv)}
+
+
+def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512) -> dict:
+    import cv2
+
+    img, cam, poses, names, pts_cam = _reference(task, seed, width)
     uv, vis = cam.project(pts_cam)
     if not vis.all():
         raise RuntimeError(f"reference seed {seed}: points outside the image: {[n for n, v in zip(names, vis) if not v]}")
@@ -104,36 +152,33 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     grouped = sorted(p for g in groups.values() for p in g)
     if grouped != sorted(names):
         raise RuntimeError(f"labels groups for {task} do not cover its points: {sorted(set(names) ^ set(grouped))}")
-    # the region of each group on the reference image (what the matcher compares): a whole object's
-    # silhouette, or the hull of a part's points (three or more)
-    lut = dict(zip(names, uv))
-    regions = {}
-    poses = {k: np.array(v) for k, v in meta["demos"][0]["object_poses_t0"].items()}
-    spec = get_task(task)
-    spec_names = {o.name for o in spec.objects}
-    for g, pts in groups.items():
-        if g in spec_names:
-            sil = silhouette_world(spec.spec(g), poses[g])
-            q, ok = cam.project(se3.apply(se3.inv(gt["T_world_cam"][0]), sil[None])[0])
-            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
-        elif g in PART_OUTLINES:
-            obj, outline_of = PART_OUTLINES[g]
-            outline = outline_of(spec.spec(obj))
-            T_cam_obj = se3.inv(gt["T_world_cam"][0]) @ poses[obj]
-            q, ok = cam.project(se3.apply(T_cam_obj, np.array(outline, float)[None])[0])
-            hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
-        elif len(pts) >= 3:
-            hull = cv2.convexHull(np.array([lut[p] for p in pts]).astype(np.float32))[:, 0]
-        else:
-            raise RuntimeError(f"labels group {g!r} of {task}: a part needs >= 3 points, or name a whole object")
-        regions[g] = [[round(float(u), 2), round(float(v), 2)] for u, v in hull]
+    regions = _regions(task, groups, cam, poses, dict(zip(names, uv)))
     out_dir.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out_dir / "reference.png"), img)
     labels = {"task": task, "image": "reference.png", "camera": cam.to_dict(), "point_names": names,
-              "groups": groups, "points": {n: [round(float(u), 2), round(float(v), 2)] for n, (u, v) in zip(names, uv)},
-              "regions": regions,
+              "groups": groups, "points": _uv_json(names, uv), "regions": regions,
               "prompt_objects": PROMPT_OBJECTS.get(task, []),
               "source": f"simulated: first frame of the recording with seed {seed}, true keypoints projected"}
+    view_groups, count = EXTRA_VIEWS.get(task, ((), 0))
+    views, s = [], seed
+    while len(views) < count:  # the next reserved seeds whose first frame shows every point of the groups
+        s += 1
+        if s > seed + 4 * count + 8:
+            raise RuntimeError(f"{task}: only {len(views)} of {count} further reference views show {view_groups}")
+        v_img, v_cam, v_poses, v_names, v_pts = _reference(task, s, width)
+        mine = [n for g in view_groups for n in groups[g]]
+        sel = [v_names.index(n) for n in mine]
+        v_uv, v_vis = v_cam.project(v_pts[sel])
+        if not v_vis.all():
+            continue
+        sub = {g: groups[g] for g in view_groups}
+        image = f"reference_{len(views) + 1}.png"
+        cv2.imwrite(str(out_dir / image), v_img)
+        views.append({"image": image, "groups": list(view_groups), "points": _uv_json(mine, v_uv),
+                      "regions": _regions(task, sub, v_cam, v_poses, dict(zip(mine, v_uv))),
+                      "source": f"simulated: first frame of the recording with seed {s}"})
+    if views:
+        labels["views"] = views
     (out_dir / "labels.json").write_text(json.dumps(labels, indent=1) + "\n")
     return labels
 

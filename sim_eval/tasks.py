@@ -304,8 +304,9 @@ LEMON = _fruit("lemon", "a lemon", (0.035, 0.025, 0.025))
 LIME = _fruit("lime", "a lime", (0.024, 0.024, 0.023))
 TANGERINE = _fruit("tangerine", "a tangerine", (0.028, 0.028, 0.024))
 _BOWL_WALLS = tuple(
-    Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture="bowl", euler=(0, 0, a))
-    for a in np.linspace(0, 2 * np.pi, 12, endpoint=False))
+    Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture=f"bowl_wall{k}",
+         euler=(0, 0, a))
+    for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False)))  # 12 looks, as on a printed bowl
 BOWL = ObjectSpec(
     "bowl", "a bowl",
     (Geom("cylinder", (0.1, 0.005), (0, 0, 0.005), texture="bowl"),) + _BOWL_WALLS,
@@ -316,10 +317,18 @@ BOWL = ObjectSpec(
 FRUITS = ("lemon", "lime", "tangerine")
 
 
+# The bowl's 12 walls repeat every 30 deg: a yaw beyond half that period looks like another yaw, and its
+# rim points (named in the bowl's own frame) could not be told from their neighbours' by any camera. The
+# paper varies the bowl's position, not its orientation; as the oven's, its yaw stays within a range.
+BOWL_YAW_RANGE = np.radians(15.0)
+
+
 def _fruit_layout(rng, h):
     specs = [LEMON, LIME, TANGERINE, BOWL]
     pts = _place(rng, 4, [s.radius for s in specs], min_gap=0.04)
-    poses = {s.name: pose2d(x, y, rng.uniform(-np.pi, np.pi), h) for s, (x, y) in zip(specs, pts)}
+    yaws = [rng.uniform(-np.pi, np.pi) for _ in specs]  # drawn for every object: the stream stays as it was
+    yaws[specs.index(BOWL)] *= BOWL_YAW_RANGE / np.pi
+    poses = {s.name: pose2d(x, y, yaw, h) for s, (x, y), yaw in zip(specs, pts, yaws)}
     return Layout(h, poses, target=str(rng.choice(FRUITS)))
 
 

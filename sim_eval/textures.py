@@ -65,6 +65,13 @@ def texture(kind: str, seed: int, size: int = 256) -> np.ndarray:
         col = {"lemon": (240, 215, 50), "lime": (90, 170, 50), "tangerine": (245, 130, 30)}[kind]
         img = (np.array(col) * (0.75 + 0.35 * n)).clip(0, 255).astype(np.uint8)
         _blobs(rng, img, 160, 1, 4, [tuple(int(0.7 * c) for c in col), tuple(min(255, int(1.15 * c)) for c in col)])
+    elif kind.startswith("bowl_wall"):  # bowl_wall<k>: each of the 12 walls its own colour, as on a printed bowl
+        k = int(kind[len("bowl_wall"):])
+        hue = np.array([[[int(180 * k / 12), 200, 220]]], np.uint8)
+        col = cv2.cvtColor(hue, cv2.COLOR_HSV2RGB)[0, 0].astype(float)
+        img = (np.array([70, 120, 190]) * (0.8 + 0.3 * n)).clip(0, 255).astype(np.uint8)
+        img[: size // 2] = (col * (0.8 + 0.3 * n[: size // 2])).clip(0, 255).astype(np.uint8)
+        _blobs(rng, img, 30, 3, 9, [(240, 240, 240), (30, 30, 40), tuple(int(c) for c in col)])
     elif kind == "bowl":
         img = (np.array([70, 120, 190]) * (0.8 + 0.3 * n)).clip(0, 255).astype(np.uint8)
         _blobs(rng, img, 60, 3, 8, [(240, 240, 240), (30, 60, 120), (240, 200, 60)])

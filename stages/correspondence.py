@@ -3,6 +3,10 @@
 
 Labels (``datasets/<task>/labels.json`` + its reference image, see ``sim_eval.labels``) give 2D points on
 one reference frame, in groups (an object, or one planar part of it), each with a region polygon.
+Optional further reference ``views`` label some groups again on other frames, where the object is seen
+from another side (a 3D object such as a bowl looks different from each side, and one homography from one
+view cannot carry its points to another side). Each view is matched, and per group the view whose warped
+region correlates best with the image is kept (``select_view``).
 
 The classical backend, which runs here (the paper used Grounding DINO + DIFT):
 - grounding: for each group, the reference region is searched for in the episode's first frame by masked
@@ -21,7 +25,7 @@ apparent radius of each point's object, ordered as
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -40,6 +44,8 @@ class CorrespondenceParams:
     ransac_px: float = 3.0
     scales: tuple[float, ...] = (0.6, 0.75, 0.9, 1.05, 1.25, 1.5)
     angle_step_deg: float = 15.0
+    angle_range_deg: float = 180.0  # rotations searched by NCC grounding: within +-this of the reference's
+    view_angle_range_deg: float = 30.0  # the same for further reference views (each shows its side upright)
     ecc_iterations: int = 100
     max_ecc_shift_px: float = 12.0  # at 512 px width
     hand_radius_m: float = 0.015
@@ -64,10 +70,11 @@ class CorrespondenceParams:
         """The files this stage reads besides its inputs (their content enters the stage's key)."""
         path = labels_path(self, dataset_dir)
         try:
-            image = json.loads(path.read_text()).get("image", "reference.png")
-        except (OSError, ValueError):
+            d = json.loads(path.read_text())
+            images = [d.get("image", "reference.png")] + [v["image"] for v in d.get("views", [])]
+        except (OSError, ValueError, KeyError, TypeError):
             return [path]
-        return [path, path.parent / image]
+        return [path] + [path.parent / im for im in images]
 
 
 @dataclass
@@ -79,23 +86,32 @@ class Labels:
     regions: dict[str, np.ndarray]  # group -> (K, 2) polygon
     point_names: list[str]
     prompt_objects: list[str]
+    views: list["Labels"] = field(default_factory=list)  # further reference frames (a subset of the groups)
 
     @classmethod
     def load(cls, path: Path) -> "Labels":
-        import cv2
-
         path = Path(path)
         try:
             d = json.loads(path.read_text())
-            img = cv2.imread(str(path.parent / d["image"]), cv2.IMREAD_COLOR)
-            if img is None:
-                raise ValueError(f"reference image {path.parent / d['image']} unreadable")
-            return cls(d["task"], img[..., ::-1].copy(), {k: np.array(v, float) for k, v in d["points"].items()},
-                       d["groups"], {k: np.array(v, float) for k, v in d["regions"].items()}, d["point_names"],
-                       d.get("prompt_objects", []))
-        except (OSError, KeyError, ValueError) as e:
+            main = cls(d["task"], _read_rgb(path.parent / d["image"]), _uv_dict(d["points"]), d["groups"],
+                       _uv_dict(d["regions"]), d["point_names"], d.get("prompt_objects", []))
+            for k, v in enumerate(d.get("views", [])):
+                unknown = sorted(set(v["groups"]) - set(d["groups"]))
+                if unknown:
+                    raise ValueError(f"view {k} ({v['image']}) labels unknown groups {unknown}")
+                missing = sorted({n for g in v["groups"] for n in d["groups"][g]} - set(v["points"]))
+                if missing:
+                    raise ValueError(f"view {k} ({v['image']}) lacks the points {missing}")
+                main.views.append(cls(d["task"], _read_rgb(path.parent / v["image"]), _uv_dict(v["points"]),
+                                      {g: d["groups"][g] for g in v["groups"]}, _uv_dict(v["regions"]),
+                                      d["point_names"], main.prompt_objects))
+            return main
+        except (OSError, KeyError, ValueError, TypeError) as e:
             raise ValueError(f"labels {path}: {e}") from e
 
+    def all_views(self) -> list["Labels"]:
+        """The main reference and the further views, each a ``Labels`` of the groups it labels."""
+        return [self] + self.views
 
     def rescaled(self, width: int, height: int) -> "Labels":
         """The labels on the reference image resized to (width, height) (frames at another resolution)."""
@@ -106,7 +122,21 @@ class Labels:
         sc = lambda uv: (uv + 0.5) * s - 0.5  # noqa: E731 - pixel centres at integers
         return Labels(self.task, cv2.resize(self.image, (width, height), interpolation=cv2.INTER_AREA),
                       {k: sc(v) for k, v in self.points.items()}, self.groups,
-                      {k: sc(v) for k, v in self.regions.items()}, self.point_names, self.prompt_objects)
+                      {k: sc(v) for k, v in self.regions.items()}, self.point_names, self.prompt_objects,
+                      [v.rescaled(width, height) for v in self.views])
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"reference image {path} unreadable")
+    return img[..., ::-1].copy()
+
+
+def _uv_dict(d: dict) -> dict[str, np.ndarray]:
+    return {k: np.array(v, float) for k, v in d.items()}
 
 
 @dataclass
@@ -164,7 +194,7 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Co
     for s in p.scales:
         side = int(np.ceil(max(h, w) * s * 1.5)) | 1
         c_out = (side - 1) / 2.0
-        for a in (np.arange(0.0, 360.0, p.angle_step_deg) if rotate else [0.0]):
+        for a in (_angles(p) if rotate else [0.0]):
             M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
             M[:, 2] += c_out - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
             t = cv2.warpAffine(tmpl, M, (side, side), flags=cv2.INTER_LINEAR)
@@ -189,6 +219,14 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Co
         if v[0] > sectors.get(k, (-3.0,))[0]:
             sectors[k] = v
     return sorted(sectors.values(), key=lambda x: -x[0])
+
+
+def _angles(p: CorrespondenceParams) -> np.ndarray:
+    """The rotations (deg) NCC grounding tries: every ``angle_step_deg``, within +-``angle_range_deg``."""
+    if p.angle_range_deg >= 180.0:
+        return np.arange(0.0, 360.0, p.angle_step_deg)
+    k = int(p.angle_range_deg // p.angle_step_deg)
+    return np.arange(-k, k + 1) * p.angle_step_deg
 
 
 def affine_views(tilts: tuple[float, ...], n_angles: int = 4) -> list[np.ndarray]:
@@ -464,30 +502,72 @@ def refine_points(ref_g: np.ndarray, W: np.ndarray, img_g: np.ndarray, uv: np.nd
     return shift
 
 
+def region_ncc(view: Labels, group: str, W: np.ndarray, img_g: np.ndarray,
+               exclude: np.ndarray | None = None) -> float:
+    """Normalised cross-correlation (grey) between the reference region of ``group`` warped by ``W``
+    (reference px -> image px) and the image ``img_g`` (H, W) under it, the hand (``exclude``) left out:
+    how well this view explains the object's appearance. -1 where under 50 pixels remain."""
+    import cv2
+
+    H, Wd = img_g.shape
+    mask = cv2.warpPerspective(_region_mask(view.regions[group], view.image.shape), W, (Wd, H),
+                               flags=cv2.INTER_NEAREST) > 127
+    if exclude is not None:
+        mask &= exclude == 0
+    if mask.sum() < 50:
+        return -1.0
+    r = cv2.warpPerspective(_gray(view.image), W, (Wd, H), flags=cv2.INTER_LINEAR).astype(float)[mask]
+    t = img_g.astype(float)[mask]
+    r, t = r - r.mean(), t - t.mean()
+    return float((r * t).sum() / np.sqrt((r * r).sum() * (t * t).sum() + 1e-9))
+
+
+def select_view(candidates: list[tuple[int, Labels, GroupMatch]], group: str, img_g: np.ndarray,
+                exclude: np.ndarray | None = None) -> tuple[int, Labels, GroupMatch]:
+    """Of a group's matches from several reference views ``(view index, view, match)``, the one whose
+    warped region correlates best with the image (``region_ncc``); a lone candidate as it is."""
+    if len(candidates) == 1:
+        return candidates[0]
+    scores = [region_ncc(v, group, m.W, img_g, exclude) for _, v, m in candidates]
+    return candidates[int(np.argmax(scores))]
+
+
 def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
                exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
     """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
-    per-group diagnostics, and the apparent radius (N,) of each point's region in pixels."""
+    per-group diagnostics, and the apparent radius (N,) of each point's region in pixels. A group that
+    further reference views label is matched from each, and the best view's match is kept."""
     if p.backend not in BACKENDS:
         raise ValueError(f"correspondence.backend must be one of {sorted(BACKENDS)}, got {p.backend!r}")
-    matches = BACKENDS[p.backend](labels, image, p, exclude)
     import cv2
 
-    ref_g, img_g = _gray(labels.image).astype(np.float32), _gray(image).astype(np.float32)  # once, for every group
+    found: dict[str, list[tuple[int, Labels, GroupMatch]]] = {g: [] for g in labels.groups}
+    p_view = replace(p, angle_range_deg=p.view_angle_range_deg)
+    for k, view in enumerate(labels.all_views()):
+        for g, m in BACKENDS[p.backend](view, image, p if k == 0 else p_view, exclude).items():
+            if m.W is not None or not found[g]:
+                found[g] = [c for c in found[g] if c[2].W is not None] + [(k, view, m)]
+    img_u8 = _gray(image)
+    img_g = img_u8.astype(np.float32)  # once, for every group
+    ref_gs: dict[int, np.ndarray] = {}
     uv = np.full((len(labels.point_names), 2), np.nan)
     conf = np.zeros(len(labels.point_names))
     radius = np.full(len(labels.point_names), np.nan)
+    diag = {}
     for g, pts in labels.groups.items():
-        m = matches[g]
+        k, view, m = select_view(found[g], g, img_u8, exclude)
+        diag[g] = {"how": m.how if len(labels.all_views()) == 1 else f"view {k}: {m.how}", "confidence": m.confidence}
         if m.W is None:
             continue
+        if k not in ref_gs:
+            ref_gs[k] = _gray(view.image).astype(np.float32)
         idx = [labels.point_names.index(n) for n in pts]
-        uv[idx] = apply_homography(m.W, np.array([labels.points[n] for n in pts]))
-        uv[idx] += refine_points(ref_g, m.W, img_g, uv[idx], p, exclude)
+        uv[idx] = apply_homography(m.W, np.array([view.points[n] for n in pts]))
+        uv[idx] += refine_points(ref_gs[k], m.W, img_g, uv[idx], p, exclude)
         conf[idx] = m.confidence
-        area = abs(cv2.contourArea(apply_homography(m.W, labels.regions[g]).astype(np.float32)))
+        area = abs(cv2.contourArea(apply_homography(m.W, view.regions[g]).astype(np.float32)))
         radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
-    return uv, conf, {g: {"how": m.how, "confidence": m.confidence} for g, m in matches.items()}, radius
+    return uv, conf, diag, radius
 
 
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:

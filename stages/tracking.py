@@ -35,7 +35,7 @@ class TrackingParams:
     max_frames: int = 0  # 0: every frame before the first grasp
     min_confidence: float = 0.5  # correspondences below it are not tracked
     refine: bool = True  # align each tracked view to the first frame's patch (affine ECC): no drift
-    patch_px: int = 31  # refinement patch at 512 px width
+    patch_px: int = 13  # refinement patch at 512 px width (31 before: its parallax drifted points 3D-wrong)
     min_ecc: float = 0.8  # a refinement correlating less with the first frame is not used
     max_refine_shift_px: float = 3.0
 

@@ -307,6 +307,65 @@ def test_labels_carry_through_a_known_image_warp():
     assert (conf > 0.5).all()
 
 
+def test_a_further_reference_view_is_chosen_where_the_main_one_shows_another_side():
+    import cv2
+
+    lab = _labels()
+    rng = np.random.default_rng(3)
+    # the main reference shows the plate's "other side": its region painted with an unrelated texture
+    other = lab.image.copy()
+    mask = cv2.fillPoly(np.zeros(other.shape[:2], np.uint8), [lab.regions["plate"].astype(np.int32)], 255) > 0
+    noise = cv2.GaussianBlur(rng.integers(0, 255, other.shape, dtype=np.uint8), (7, 7), 2.0)
+    other[mask] = noise[mask]
+    # a further view shows the plate as the image will: the true reference, rotated by 12 deg
+    R = cv2.getRotationMatrix2D((250.0, 260.0), 12.0, 1.0)
+    side = cv2.warpAffine(lab.image, R, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    rot = lambda uv: uv @ R[:, :2].T + R[:, 2]  # noqa: E731
+    view = Labels(lab.task, side, {n: rot(lab.points[n]) for n in lab.groups["plate"]},
+                  {"plate": lab.groups["plate"]}, {"plate": rot(lab.regions["plate"])}, lab.point_names, [])
+    main = Labels(lab.task, other, lab.points, lab.groups, lab.regions, lab.point_names, [])
+    H = cv2.getRotationMatrix2D((256, 256), -8.0, 1.05)
+    H[:, 2] += [6.0, -4.0]
+    img = cv2.warpAffine(lab.image, H, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    plate = [lab.point_names.index(n) for n in lab.groups["plate"]]
+    truth = np.array([lab.points[n] for n in lab.point_names])[plate] @ H[:, :2].T + H[:, 2]
+    p = CorrespondenceParams()
+    uv1, _, diag1, _ = map_labels(main, img, p)
+    main.views.append(view)
+    uv2, conf2, diag2, _ = map_labels(main, img, p)
+    err1 = np.linalg.norm(uv1[plate] - truth, axis=1)
+    err2 = np.linalg.norm(uv2[plate] - truth, axis=1)
+    assert diag2["plate"]["how"].startswith("view 1:") and diag2["bread"]["how"].startswith("view 0:"), diag2
+    assert err2.max() < 1.0, (err2, diag2)
+    assert not (np.nanmax(err1) < 5.0), (err1, diag1)  # the main view alone cannot place the plate
+    np.testing.assert_allclose(uv2[[i for i in range(len(uv2)) if i not in plate]],
+                               uv1[[i for i in range(len(uv1)) if i not in plate]])  # the bread: main view
+
+
+def test_labels_with_further_views_load_rescale_and_name_what_is_wrong(tmp_path):
+    import json
+    import shutil
+
+    src = REPO / "datasets" / "bread"
+    d = json.loads((src / "labels.json").read_text())
+    shutil.copy(src / d["image"], tmp_path / d["image"])
+    shutil.copy(src / d["image"], tmp_path / "side.png")
+    pts = {n: d["points"][n] for n in d["groups"]["plate"]}
+    d["views"] = [{"image": "side.png", "groups": ["plate"], "points": pts, "regions": {"plate": d["regions"]["plate"]}}]
+    (tmp_path / "labels.json").write_text(json.dumps(d))
+    lab = Labels.load(tmp_path / "labels.json")
+    assert len(lab.all_views()) == 2 and list(lab.views[0].groups) == ["plate"]
+    half = lab.rescaled(256, 256)
+    assert half.views[0].image.shape == (256, 256, 3)
+    np.testing.assert_allclose(half.views[0].points["plate/centre"], (np.array(pts["plate/centre"]) + 0.5) / 2 - 0.5)
+    files = CorrespondenceParams(labels=str(tmp_path / "labels.json")).data_files(tmp_path)
+    assert tmp_path / "side.png" in files  # the view's image enters the stage's key
+    d["views"][0]["groups"] = ["bowl"]
+    (tmp_path / "labels.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"labels .*labels.json: view 0 \(side.png\) labels unknown groups \['bowl'\]"):
+        Labels.load(tmp_path / "labels.json")
+
+
 def test_point_refinement_finds_points_that_the_homography_misplaced_and_leaves_flat_patches():
     import cv2
 

@@ -1,0 +1,32 @@
+"""The simulated tasks' layouts: what each randomises, and what stays observable."""
+import numpy as np
+
+from sim_eval.tasks import BOWL_YAW_RANGE, _place, _yaw_of, get_task
+from sim_eval.textures import texture
+
+
+def test_fruit_bowl_yaw_stays_within_half_its_wall_period_and_the_rest_of_the_layout_is_drawn_as_before():
+    task = get_task("fruit")
+    yaws = []
+    for seed in range(200):
+        layout = task.sample_layout(np.random.default_rng(seed), 0.76)
+        yaws.append(_yaw_of(layout.poses["bowl"]))
+        # the same stream, drawn as before the bowl's range: positions, the fruits' yaws and the target
+        rng = np.random.default_rng(seed)
+        pts = _place(rng, 4, [s.radius for s in task.objects], min_gap=0.04)
+        free = [rng.uniform(-np.pi, np.pi) for _ in range(4)]
+        for k, name in enumerate(("lemon", "lime", "tangerine", "bowl")):
+            np.testing.assert_allclose(layout.poses[name][:2, 3], pts[k], atol=1e-12)
+            if name != "bowl":
+                assert abs(np.angle(np.exp(1j * (_yaw_of(layout.poses[name]) - free[k])))) < 1e-9
+        assert layout.target == str(rng.choice(("lemon", "lime", "tangerine")))
+    yaws = np.abs(yaws)
+    assert yaws.max() <= BOWL_YAW_RANGE + 1e-9
+    assert yaws.max() > 0.8 * BOWL_YAW_RANGE  # the range is used, not one fixed yaw
+
+
+def test_the_bowls_twelve_walls_each_look_different():
+    walls = [texture(f"bowl_wall{k}", seed=0, size=64).astype(float) for k in range(12)]
+    for i in range(12):
+        for j in range(i + 1, 12):
+            assert np.abs(walls[i] - walls[j]).mean() > 10.0, (i, j)

@@ -35,7 +35,7 @@ GROUPS = {
              "oven_front": ["oven/knob", "oven/handle_l", "oven/handle_r", "oven/door_tl", "oven/door_tr",
                             "oven/handle_c"]},
     "fruit": {"lemon": ["lemon/top"], "lime": ["lime/top"], "tangerine": ["tangerine/top"],
-              "bowl": ["bowl/centre", "bowl/rim_n", "bowl/rim_s", "bowl/rim_e", "bowl/rim_w"]},
+              "bowl": ["bowl/centre", "bowl/far_l", "bowl/far_r", "bowl/near_l", "bowl/near_r"]},
 }
 PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
 # groups labelled on further reference frames (the next reserved seeds), and how many: the bowl is a 3D

@@ -307,11 +307,21 @@ _BOWL_WALLS = tuple(
     Geom("box", (0.008, 0.04, 0.03), (0.1 * np.cos(a), 0.1 * np.sin(a), 0.035), texture=f"bowl_wall{k}",
          euler=(0, 0, a))
     for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False)))  # 12 looks, as on a printed bowl
+def _bowl_wall_points() -> dict[str, tuple[float, float, float]]:
+    """Four points on the bowl's walls, 3 cm below the rim: on the inner faces of the two far walls (30 deg
+    either side of +x, away from the person) and the outer faces of the two near ones (150 and 210 deg), the
+    faces the head camera sees. Rim points sat on the walls' top edges, whose patches are half background."""
+    out = {}
+    for name, deg, r in (("far_l", 30, 0.092), ("far_r", -30, 0.092), ("near_l", 150, 0.108), ("near_r", 210, 0.108)):
+        a = np.radians(deg)
+        out[name] = (round(r * np.cos(a), 6), round(r * np.sin(a), 6), 0.04)
+    return out
+
+
 BOWL = ObjectSpec(
     "bowl", "a bowl",
     (Geom("cylinder", (0.1, 0.005), (0, 0, 0.005), texture="bowl"),) + _BOWL_WALLS,
-    {"centre": (0, 0, 0.01), "rim_n": (0.105, 0, 0.065), "rim_s": (-0.105, 0, 0.065), "rim_e": (0, 0.105, 0.065),
-     "rim_w": (0, -0.105, 0.065)},
+    {"centre": (0, 0, 0.01), **_bowl_wall_points()},
     movable=False, radius=0.115,
 )
 FRUITS = ("lemon", "lime", "tangerine")

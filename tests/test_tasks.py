@@ -30,3 +30,23 @@ def test_the_bowls_twelve_walls_each_look_different():
     for i in range(12):
         for j in range(i + 1, 12):
             assert np.abs(walls[i] - walls[j]).mean() > 10.0, (i, j)
+
+
+def test_the_bowls_points_lie_on_its_surfaces_the_wall_points_on_the_faces_the_person_sees():
+    from scipy.spatial.transform import Rotation
+
+    bowl = get_task("fruit").spec("bowl")
+    for name, p in bowl.keypoints.items():
+        on = []
+        for g in bowl.geoms:
+            local = Rotation.from_euler("xyz", g.euler).inv().apply(np.asarray(p) - np.asarray(g.pos))
+            s = np.asarray(g.size, float)
+            if g.type == "box" and (np.abs(local) <= s + 1e-6).all():
+                on += [(k, np.sign(local[k])) for k in range(3) if abs(abs(local[k]) - s[k]) < 1e-6]
+            if g.type == "cylinder" and np.hypot(*local[:2]) <= s[0] + 1e-9 and abs(local[2] - s[1]) < 1e-9:
+                on.append((2, 1.0))  # the base's top
+        assert on, f"bowl/{name} is on no surface of the bowl"
+        if name.startswith("far"):  # the inner face (the wall's local -x) of a wall beyond the centre
+            assert (0, -1.0) in on and p[0] > 0, name
+        if name.startswith("near"):  # the outer face (local +x) of a wall on the person's side
+            assert (0, 1.0) in on and p[0] < 0, name

@@ -115,6 +115,8 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
     silhouette, a part's outline, or the hull of a part's points (three or more)."""
     import cv2
 
+    from pipeline import se3
+
     from .tasks import get_task
 
     spec = get_task(task)
@@ -126,8 +128,7 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif g in PART_OUTLINES:
             obj, outline_of = PART_OUTLINES[g]
-            outline = np.array(outline_of(spec.spec(obj)), float)
-            q, ok = cam.project(outline @ poses_cam[obj][:3, :3].T + poses_cam[obj][:3, 3])
+            q, ok = cam.project(se3.apply(poses_cam[obj], np.array(outline_of(spec.spec(obj)), float)[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif len(pts) >= 3:
             hull = cv2.convexHull(np.array([lut[p] for p in pts]).astype(np.float32))[:, 0]
@@ -160,18 +161,17 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
               "prompt_objects": PROMPT_OBJECTS.get(task, []),
               "source": f"simulated: first frame of the recording with seed {seed}, true keypoints projected"}
     view_groups, count = EXTRA_VIEWS.get(task, ((), 0))
+    mine = [n for g in view_groups for n in groups[g]]  # the points the further views label
+    sub = {g: groups[g] for g in view_groups}
     views, s = [], seed
-    while len(views) < count:  # the next reserved seeds whose first frame shows every point of the groups
+    while len(views) < count:  # the next reserved seeds whose first frame shows every one of those points
         s += 1
         if s > seed + 4 * count + 8:
             raise RuntimeError(f"{task}: only {len(views)} of {count} further reference views show {view_groups}")
         v_img, v_cam, v_poses, v_names, v_pts = _reference(task, s, width)
-        mine = [n for g in view_groups for n in groups[g]]
-        sel = [v_names.index(n) for n in mine]
-        v_uv, v_vis = v_cam.project(v_pts[sel])
+        v_uv, v_vis = v_cam.project(v_pts[[v_names.index(n) for n in mine]])
         if not v_vis.all():
             continue
-        sub = {g: groups[g] for g in view_groups}
         image = f"reference_{len(views) + 1}.png"
         cv2.imwrite(str(out_dir / image), v_img)
         views.append({"image": image, "groups": list(view_groups), "points": _uv_json(mine, v_uv),

@@ -541,12 +541,16 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
         raise ValueError(f"correspondence.backend must be one of {sorted(BACKENDS)}, got {p.backend!r}")
     import cv2
 
-    found: dict[str, list[tuple[int, Labels, GroupMatch]]] = {g: [] for g in labels.groups}
+    views = labels.all_views()
+    matched: dict[str, list[tuple[int, Labels, GroupMatch]]] = {g: [] for g in labels.groups}
+    failed: dict[str, tuple[int, Labels, GroupMatch]] = {}  # the first failure: its diagnostics are reported
     p_view = replace(p, angle_range_deg=p.view_angle_range_deg)
-    for k, view in enumerate(labels.all_views()):
+    for k, view in enumerate(views):
         for g, m in BACKENDS[p.backend](view, image, p if k == 0 else p_view, exclude).items():
-            if m.W is not None or not found[g]:
-                found[g] = [c for c in found[g] if c[2].W is not None] + [(k, view, m)]
+            if m.W is not None:
+                matched[g].append((k, view, m))
+            else:
+                failed.setdefault(g, (k, view, m))
     img_u8 = _gray(image)
     img_g = img_u8.astype(np.float32)  # once, for every group
     ref_gs: dict[int, np.ndarray] = {}
@@ -555,8 +559,8 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     radius = np.full(len(labels.point_names), np.nan)
     diag = {}
     for g, pts in labels.groups.items():
-        k, view, m = select_view(found[g], g, img_u8, exclude)
-        diag[g] = {"how": m.how if len(labels.all_views()) == 1 else f"view {k}: {m.how}", "confidence": m.confidence}
+        k, view, m = select_view(matched[g], g, img_u8, exclude) if matched[g] else failed[g]
+        diag[g] = {"how": m.how if len(views) == 1 else f"view {k}: {m.how}", "confidence": m.confidence}
         if m.W is None:
             continue
         if k not in ref_gs:

@@ -35,7 +35,7 @@ def _crb_trace(camera, T_cam_cam0, X, sigma):
 def triangulation(points: int = 200, views: int = 50, outliers: float = 0.3, sigma: float = 1.0) -> dict:
     import pycolmap
 
-    from pipeline import se3
+    from geometry import se3
     from sim_eval.record import RecordParams, rgb_camera
     from stages.triangulate import TriangulateParams, _rigid, triangulate_linear, triangulate_track
 

@@ -20,10 +20,11 @@ import numpy as np
 # Engine modules: changing them never invalidates a stage's cached outputs.
 ENGINE_MODULES = frozenset(
     f"pipeline.{m}"
-    for m in ("hashing", "stage", "cache", "store", "sources", "executors", "runner", "tasks", "cli")
+    for m in ("hashing", "settings", "stage", "cache", "store", "sources", "executors", "runner", "tasks", "cli",
+              "commands")
 ) | {"pipeline"}
 # Top-level packages whose modules are followed when fingerprinting a stage.
-PROJECT_PACKAGES = frozenset({"pipeline", "stages", "sim_eval", "policies"})
+PROJECT_PACKAGES = frozenset({"pipeline", "geometry", "stages", "sim_eval", "policies"})
 
 
 def _canon(obj: Any) -> Any:

@@ -12,14 +12,13 @@ stage, from all episodes' upstream outputs) to named arrays and JSON attributes.
 from __future__ import annotations
 
 import dataclasses
-import json
-import typing
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from .hashing import code_fingerprint
+from .settings import apply_fields, split_sets
 
 TASK_LEVEL = "__task__"  # key of a fan-in stage's task-level output
 
@@ -152,55 +151,14 @@ class Dag:
         return out
 
 
-def _coerce(value: Any, typ: Any, where: str) -> Any:
-    origin = typing.get_origin(typ)
-    if typ is bool or typ == "bool":
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
-            return value.lower() in ("true", "1")
-        raise ValueError(f"{where}: expected a bool, got {value!r}")
-    if typ in (int, "int"):
-        if isinstance(value, bool) or not float(value).is_integer():
-            raise ValueError(f"{where}: expected an int, got {value!r}")
-        return int(value)
-    if typ in (float, "float"):
-        return float(value)
-    if typ in (str, "str"):
-        return str(value)
-    if origin in (tuple, list):
-        return tuple(value) if origin is tuple else list(value)
-    return value
-
-
-def parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def make_params(st: Stage, overrides: Mapping[str, Any]) -> Any:
     """The stage's params dataclass with ``overrides`` (field -> value) applied and type-checked."""
-    fields = {f.name: f for f in dataclasses.fields(st.params_type)}
-    hints = typing.get_type_hints(st.params_type)
-    kwargs = {}
-    for k, v in overrides.items():
-        if k not in fields:
-            raise ValueError(f"stage {st.name!r} has no parameter {k!r}; it has {sorted(fields)}")
-        kwargs[k] = _coerce(v, hints.get(k, fields[k].type), f"{st.name}.{k}")
-    return st.params_type(**kwargs)
+    return apply_fields(st.params_type(), dict(overrides), f"stage {st.name!r}")
 
 
 def split_overrides(sets: list[str], dag_names: list[str], extra_scopes: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     """Parse ``stage.param=value`` strings into {stage: {param: value}}."""
-    out: dict[str, dict[str, Any]] = {}
-    for s in sets:
-        if "=" not in s or "." not in s.split("=", 1)[0]:
-            raise ValueError(f"--set expects stage.param=value, got {s!r}")
-        lhs, rhs = s.split("=", 1)
-        scope, param = lhs.split(".", 1)
-        if scope not in dag_names and scope not in extra_scopes:
-            raise ValueError(f"--set {s!r}: no stage {scope!r}; stages are {dag_names}")
-        out.setdefault(scope, {})[param] = parse_value(rhs)
-    return out
+    try:
+        return split_sets(sets, list(dag_names) + list(extra_scopes))
+    except ValueError as e:
+        raise ValueError(f"{e} (stages are {dag_names})") from None

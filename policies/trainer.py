@@ -187,31 +187,15 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
 
 
 def parse_sets(sets: list[str]) -> tuple[PolicyConfig, TrainConfig]:
-    from pipeline.stage import parse_value
+    """``policy.X=V`` and ``train.X=V`` (``policy.preset=NAME`` first picks the base) -> the two configs."""
+    from pipeline.settings import apply_fields, split_sets
 
-    pol, tr = {}, {}
-    preset = "default"
-    for s in sets:
-        lhs, _, rhs = s.partition("=")
-        scope, _, name = lhs.partition(".")
-        if scope == "policy" and name == "preset":
-            preset = rhs
-            continue
-        target = {"policy": pol, "train": tr}.get(scope)
-        if target is None or not _:
-            raise ValueError(f"--set expects policy.X=V or train.X=V, got {s!r}")
-        target[name] = parse_value(rhs)
+    scopes = split_sets(sets, ("policy", "train"))
+    pol, tr = scopes.get("policy", {}), scopes.get("train", {})
+    preset = str(pol.pop("preset", "default"))
     if preset not in PRESETS:
         raise ValueError(f"unknown policy preset {preset!r}; presets are {sorted(PRESETS)}")
-
-    def build(cls, base, kw):
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = set(kw) - names
-        if bad:
-            raise ValueError(f"{cls.__name__} has no field {sorted(bad)}; it has {sorted(names)}")
-        return dataclasses.replace(base, **kw)
-
-    return build(PolicyConfig, PRESETS[preset], pol), build(TrainConfig, TrainConfig(), tr)
+    return apply_fields(PRESETS[preset], pol, "policy"), apply_fields(TrainConfig(), tr, "train")
 
 
 def cmd_train(args) -> int:

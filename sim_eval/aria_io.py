@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.se3 import to_quat_xyzw
+from geometry.se3 import to_quat_xyzw
 
 TRAJ_COLUMNS = ["graph_uid", "tracking_timestamp_us", "utc_timestamp_ns", "tx_world_device", "ty_world_device",
                 "tz_world_device", "qx_world_device", "qy_world_device", "qz_world_device", "qw_world_device",

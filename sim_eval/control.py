@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 
 from .franka import FINGER_CLOSED_CMD, FINGER_MAX
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.se3 import look_at, make_T
+from geometry.se3 import look_at, make_T
 
 from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
 from .tasks import Keyframe, Layout, Task, door_T, handle_world

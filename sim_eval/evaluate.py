@@ -272,31 +272,16 @@ def plot_points(root: Path, task: str, eps: list[dict], path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ CLI
+# scope -> where its fields sit in EvalParams
+SET_SCOPES = {"eval": "", "scene": "scene.", "phone": "scene.phone.", "control": "control."}
+
+
 def params_from_sets(sets: list[str], base: EvalParams | None = None) -> EvalParams:
     """``eval.X=V``, ``scene.X=V``, ``phone.X=V``, ``control.X=V`` -> EvalParams."""
-    from pipeline.stage import parse_value
+    from pipeline.settings import apply_fields, split_sets
 
-    p = base or EvalParams()
-    groups: dict[str, dict] = {"eval": {}, "scene": {}, "phone": {}, "control": {}}
-    for s in sets:
-        lhs, eq, rhs = s.partition("=")
-        scope, _, name = lhs.partition(".")
-        if not eq or scope not in groups:
-            raise ValueError(f"--set expects eval.X=V, scene.X=V, phone.X=V or control.X=V, got {s!r}")
-        v = parse_value(rhs)
-        groups[scope][name] = tuple(v) if isinstance(v, list) else v
-
-    def rep(obj, kw, what):
-        names = {f.name for f in dataclasses.fields(obj)}
-        bad = set(kw) - names
-        if bad:
-            raise ValueError(f"{what} has no field {sorted(bad)}; it has {sorted(names)}")
-        return dataclasses.replace(obj, **kw)
-
-    scene = rep(p.scene, groups["scene"], "scene")
-    scene = dataclasses.replace(scene, phone=rep(scene.phone, groups["phone"], "phone"))
-    p = rep(p, groups["eval"], "eval")
-    return dataclasses.replace(p, scene=scene, control=rep(p.control, groups["control"], "control"))
+    flat = {SET_SCOPES[scope] + name: v for scope, kw in split_sets(sets, SET_SCOPES).items() for name, v in kw.items()}
+    return apply_fields(base or EvalParams(), flat, "eval")
 
 
 def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: list[str], progress: bool) -> Path:

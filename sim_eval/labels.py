@@ -86,8 +86,8 @@ def _reference(task: str, seed: int, width: int):
     and every true keypoint in that frame's camera: (img, cam, poses, names, pts_cam)."""
     import cv2
 
-    from pipeline import se3
-    from pipeline.camera import Camera
+    from geometry import se3
+    from geometry.camera import Camera
 
     from .record import RecordParams, record_episode
 
@@ -115,7 +115,7 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
     silhouette, a part's outline, or the hull of a part's points (three or more)."""
     import cv2
 
-    from pipeline import se3
+    from geometry import se3
 
     from .tasks import get_task
 

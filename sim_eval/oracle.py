@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from pipeline import se3
+from geometry import se3
 
 from .control import GRASPS
 from .tasks import HANDLE_LOCAL, door_T

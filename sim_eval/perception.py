@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.camera import Camera
+from geometry import se3
+from geometry.camera import Camera
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.camera import Camera, pinhole
+from geometry import se3
+from geometry.camera import Camera, pinhole
 
 ARUCO_DICT = "DICT_4X4_50"
 

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.camera import Camera, fisheye624
-from pipeline.hands import OPENPOSE_BONES, openpose_to_aria, palm_centre
+from geometry.camera import Camera, fisheye624
+from geometry.hands import OPENPOSE_BONES, openpose_to_aria, palm_centre
 from pipeline.hashing import code_fingerprint, hash_parts
-from pipeline.se3 import apply, inv, make_T
+from geometry.se3 import apply, inv, make_T
 
 from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
 from .demo import Demonstrator, Head
@@ -393,20 +393,10 @@ def ensure_recordings(layout, task: str, episodes: int | None, scheduler: str = 
 
 
 def params_from_sets(sets: list[str]) -> RecordParams:
-    from pipeline.stage import parse_value
+    """``record.X=V`` -> RecordParams (other scopes are left to the commands they belong to)."""
+    from pipeline.settings import apply_fields, split_sets
 
-    kw = {}
-    fields = {f.name: f for f in dataclasses.fields(RecordParams)}
-    for s in sets:
-        lhs, _, rhs = s.partition("=")
-        scope, _, name = lhs.partition(".")
-        if scope != "record":
-            continue
-        if name not in fields:
-            raise ValueError(f"record has no parameter {name!r}; it has {sorted(fields)}")
-        v = parse_value(rhs)
-        kw[name] = type(getattr(RecordParams(), name))(v)
-    return RecordParams(**kw)
+    return apply_fields(RecordParams(), split_sets(sets, ("record",), others="ignore").get("record", {}), "record")
 
 
 def cmd_record(args: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 
 from .control import GRASPS, tcp_from_action
 from .tasks import Layout
@@ -20,7 +20,7 @@ def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "datase
     import zarr
 
     from pipeline.cache import CacheStore
-    from stages.quality import ground_truth
+    from stages.ground_truth import ground_truth
 
     store = root / "datasets" / task / store_name
     g = zarr.open_group(str(store), mode="r")
@@ -78,7 +78,7 @@ def scripted_tips(task_name: str, layout: Layout, rng: np.random.Generator, fps:
     and gripper label sampled at ``fps``: (T, 7)). No sensor, no processing: what a perfect label would be."""
     import copy
 
-    from pipeline.hands import INDEX_TIP, THUMB_TIP
+    from geometry.hands import INDEX_TIP, THUMB_TIP
     from stages.actions import ActionParams, gripper_from_distance
 
     from .demo import Demonstrator

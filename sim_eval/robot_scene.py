@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 
 from .franka import FINGER_MAX, HOME, panda_actuators, panda_body
 from .phone import PhoneParams, marker_png, mujoco_camera_xml, tag_geom_xml

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 
 from .control import GRASPS, ControlParams, Controller, rest_fingertips, tcp_from_action
 from .perception import PhonePoints, complete_points, correspondence_points, privileged_points, render_phone

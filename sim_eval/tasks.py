@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from pipeline.se3 import make_T
+from geometry.se3 import make_T
 from scipy.spatial.transform import Rotation
 
 

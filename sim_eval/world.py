@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.hands import OPENPOSE_BONES
+from geometry.hands import OPENPOSE_BONES
 
 from .tasks import Geom, Layout, ObjectSpec, Task
 from .textures import png, texture

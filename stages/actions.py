@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.hands import INDEX_TIP, THUMB_TIP
+from geometry.hands import INDEX_TIP, THUMB_TIP
 from pipeline.stage import Output, stage
 
 

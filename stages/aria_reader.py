@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.camera import Camera, fisheye624
+from geometry.camera import Camera, fisheye624
 
 TRAJECTORY = "mps/slam/closed_loop_trajectory.csv"
 CALIBRATION = "mps/slam/online_calibration.jsonl"

@@ -1,62 +1,39 @@
-"""Expert labels -> each episode's first frame: ``grounding`` (where is each object) and ``correspondence``
-(where is each labelled point).
+"""``correspondence``: the expert labels carried onto each episode's first frame.
 
-Labels (``datasets/<task>/labels.json`` + its reference image, see ``sim_eval.labels``) give 2D points on
-one reference frame, in groups (an object, or one planar part of it), each with a region polygon.
-Optional further reference ``views`` label some groups again on other frames, where the object is seen
-from another side (a 3D object such as a bowl looks different from each side, and one homography from one
-view cannot carry its points to another side). Each view is matched, and per group the view whose warped
-region correlates best with the image is kept (``select_view``).
+A registered correspondence backend (``stages.backends``; here the classical one, ``stages.matching``)
+finds each labelled group in the frame. A group that further reference views label is matched from each,
+and the view whose warped region correlates best with the frame is kept (``select_view``). Each point is
+then refined by its reference patch, warped by the group's homography (``refine_points``; not in the
+paper: a planar map misplaces points off its plane).
 
-The classical backend, which runs here (the paper used Grounding DINO + DIFT):
-- grounding: for each group, the reference region is searched for in the episode's first frame by masked
-  normalised cross-correlation over rotations and scales (colour), giving a similarity ``W0``;
-  where the region holds enough SIFT matches (ratio test) a RANSAC homography replaces it;
-- correspondence: dense ECC alignment (homography, masked to the region) from the grounding's warp,
-  then the labels are carried through the final warp. Confidence per point: the ECC correlation.
-
-A backend is one function ``match(reference, labels, image) -> GroupMatch per group`` (see ``Matcher``);
-another (DIFT, Grounding DINO) plugs in through ``CorrespondenceParams.backend``.
-
-Stage outputs (correspondence): uv0 (N, 2) first-frame pixels, confidence (N,), object_radius_px (N,) the
-apparent radius of each point's object, ordered as
-``attrs["point_names"]`` (for prompt-chosen objects, e.g. fruit, the named object first as ``target/...``).
+Stage outputs: uv0 (N, 2) first-frame pixels, confidence (N,), object_radius_px (N,) the apparent radius
+of each point's object, ordered as ``attrs["point_names"]`` (for prompt-chosen objects, e.g. fruit, the
+named object first as ``target/...``).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol
 
 import numpy as np
 
-from pipeline.camera import Camera
+from geometry.camera import Camera
+from geometry.hands import hand_masks
 from pipeline.stage import Output, stage
+
+from . import backends
+from .labels import Labels, ordered_names
+from .matching import GroupMatch, _gray, _region_mask, apply_homography
 
 
 @dataclass(frozen=True)
 class CorrespondenceParams:
     labels: str = "labels.json"  # relative to the task's folder datasets/<task>/ (or absolute)
-    backend: str = "classical"
-    ratio: float = 0.8  # Lowe's ratio test
-    min_sift_inliers: int = 8
-    ransac_px: float = 3.0
-    scales: tuple[float, ...] = (0.6, 0.75, 0.9, 1.05, 1.25, 1.5)
-    angle_step_deg: float = 15.0
-    angle_range_deg: float = 180.0  # rotations searched by NCC grounding: within +-this of the reference's
-    view_angle_range_deg: float = 30.0  # the same for further reference views (each shows its side upright)
-    ecc_iterations: int = 100
-    max_ecc_shift_px: float = 12.0  # at 512 px width
+    backend: str = "classical"  # a registered correspondence backend (stages.backends)
+    backend_params: dict = field(default_factory=dict)  # its own parameters (name -> value)
     hand_radius_m: float = 0.015
-    asift_tilts: tuple[float, ...] = (1.6, 2.5)  # simulated tilts of the reference region (ASIFT)
-    reference_upsample: float = 2.0  # the reference region is small: detect on it enlarged
-    windows: int = 3  # distinct grounded places searched for local features
-    window_factor: float = 2.0  # local matching window: this many region radii around the grounding
-    strong_sift_inliers: int = 30  # below it, NCC candidates compete with the SIFT homography
-    candidates: int = 8  # NCC placements (best per 45-degree sector of rotation) refined by ECC
-    colour_floor: float = 0.9  # un-centred colour NCC at or below this scores 0
-    max_scale_ratio: float = 10.0  # a homography's largest / smallest local area scale over the region
     min_confidence: float = 0.5  # a group below it fails the episode
     # per-point refinement (not in the paper): each label's reference patch, warped by its group's homography,
     # is searched for around where the homography put it. A planar map misplaces points off its plane (a
@@ -65,6 +42,10 @@ class CorrespondenceParams:
     refine_search_px: int = 6  # largest shift searched, at 512 px width
     refine_min_ncc: float = 0.7  # the patch must correlate at least this well where it is found
     refine_margin: float = 0.05  # and this much better than anywhere > 2 px away (no bar or edge slides)
+
+    def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
+        resolved = backends.get("correspondence", self.backend).params(self.backend_params)
+        object.__setattr__(self, "backend_params", dataclasses.asdict(resolved))
 
     def data_files(self, dataset_dir: Path) -> list[Path]:
         """The files this stage reads besides its inputs (their content enters the stage's key)."""
@@ -75,388 +56,6 @@ class CorrespondenceParams:
         except (OSError, ValueError, KeyError, TypeError):
             return [path]
         return [path] + [path.parent / im for im in images]
-
-
-@dataclass
-class Labels:
-    task: str
-    image: np.ndarray  # (H, W, 3) RGB reference image
-    points: dict[str, np.ndarray]  # name -> (2,)
-    groups: dict[str, list[str]]
-    regions: dict[str, np.ndarray]  # group -> (K, 2) polygon
-    point_names: list[str]
-    prompt_objects: list[str]
-    views: list["Labels"] = field(default_factory=list)  # further reference frames (a subset of the groups)
-
-    @classmethod
-    def load(cls, path: Path) -> "Labels":
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-            main = cls(d["task"], _read_rgb(path.parent / d["image"]), _uv_dict(d["points"]), d["groups"],
-                       _uv_dict(d["regions"]), d["point_names"], d.get("prompt_objects", []))
-            for k, v in enumerate(d.get("views", [])):
-                unknown = sorted(set(v["groups"]) - set(d["groups"]))
-                if unknown:
-                    raise ValueError(f"view {k} ({v['image']}) labels unknown groups {unknown}")
-                missing = sorted({n for g in v["groups"] for n in d["groups"][g]} - set(v["points"]))
-                if missing:
-                    raise ValueError(f"view {k} ({v['image']}) lacks the points {missing}")
-                main.views.append(cls(d["task"], _read_rgb(path.parent / v["image"]), _uv_dict(v["points"]),
-                                      {g: d["groups"][g] for g in v["groups"]}, _uv_dict(v["regions"]),
-                                      d["point_names"], main.prompt_objects))
-            return main
-        except (OSError, KeyError, ValueError, TypeError) as e:
-            raise ValueError(f"labels {path}: {e}") from e
-
-    def all_views(self) -> list["Labels"]:
-        """The main reference and the further views, each a ``Labels`` of the groups it labels."""
-        return [self] + self.views
-
-    def rescaled(self, width: int, height: int) -> "Labels":
-        """The labels on the reference image resized to (width, height) (frames at another resolution)."""
-        import cv2
-
-        sx, sy = width / self.image.shape[1], height / self.image.shape[0]
-        s = np.array([sx, sy])
-        sc = lambda uv: (uv + 0.5) * s - 0.5  # noqa: E731 - pixel centres at integers
-        return Labels(self.task, cv2.resize(self.image, (width, height), interpolation=cv2.INTER_AREA),
-                      {k: sc(v) for k, v in self.points.items()}, self.groups,
-                      {k: sc(v) for k, v in self.regions.items()}, self.point_names, self.prompt_objects,
-                      [v.rescaled(width, height) for v in self.views])
-
-
-def _read_rgb(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"reference image {path} unreadable")
-    return img[..., ::-1].copy()
-
-
-def _uv_dict(d: dict) -> dict[str, np.ndarray]:
-    return {k: np.array(v, float) for k, v in d.items()}
-
-
-@dataclass
-class GroupMatch:
-    """A group's labels carried into the image: W (3, 3) reference px -> image px, or None if not found."""
-
-    W: np.ndarray | None
-    confidence: float
-    how: str
-
-
-class Matcher(Protocol):
-    def __call__(self, labels: Labels, image: np.ndarray, p: CorrespondenceParams,
-                 exclude: np.ndarray | None = None) -> dict[str, GroupMatch]:
-        """``exclude`` (H, W) uint8: pixels that belong to no object (the hand)."""
-
-
-def _gray(img: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
-
-
-def _region_mask(poly: np.ndarray, shape, dilate: int = 2) -> np.ndarray:
-    import cv2
-
-    m = np.zeros(shape[:2], np.uint8)
-    cv2.fillPoly(m, [np.round(poly).astype(np.int32)], 255)
-    if dilate:
-        m = cv2.dilate(m, np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8))
-    return m
-
-
-def _crop(poly: np.ndarray, shape, pad: int = 6) -> tuple[int, int, int, int]:
-    x0, y0 = np.floor(poly.min(0)).astype(int) - pad
-    x1, y1 = np.ceil(poly.max(0)).astype(int) + pad
-    return max(x0, 0), max(y0, 0), min(x1, shape[1] - 1), min(y1, shape[0] - 1)
-
-
-def _translate(x: float, y: float) -> np.ndarray:
-    return np.array([[1.0, 0, x], [0, 1.0, y], [0, 0, 1.0]])
-
-
-def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: CorrespondenceParams,
-                    exclude: np.ndarray | None = None, rotate: bool = True) -> list[tuple[float, np.ndarray]]:
-    """Masked NCC placements of ``tmpl`` (h, w, 3) in ``image`` over rotations and scales about the
-    template's centre: per rotation the best (score, W (3, 3) template px -> image px), best first.
-    Placements whose centre falls on ``exclude`` (H, W) are not considered. The score is texture
-    (mean-free NCC) times colour agreement (un-centred NCC of the RGB vectors, i.e. the angle between
-    colours, brightness-invariant): either alone matches table or skin."""
-    import cv2
-
-    h, w = tmpl.shape[:2]
-    best: dict[float, tuple[float, np.ndarray]] = {}
-    for s in p.scales:
-        side = int(np.ceil(max(h, w) * s * 1.5)) | 1
-        c_out = (side - 1) / 2.0
-        for a in (_angles(p) if rotate else [0.0]):
-            M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
-            M[:, 2] += c_out - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-            t = cv2.warpAffine(tmpl, M, (side, side), flags=cv2.INTER_LINEAR)
-            m = cv2.warpAffine(mask, M, (side, side), flags=cv2.INTER_NEAREST)
-            if side >= min(image.shape[:2]) or m.sum() == 0:
-                continue
-            with np.errstate(invalid="ignore"):
-                r = cv2.matchTemplate(image, t, cv2.TM_CCOEFF_NORMED, mask=m)
-                rc = cv2.matchTemplate(image, t, cv2.TM_CCORR_NORMED, mask=m)
-                r = np.maximum(r, 0) * np.clip((rc - p.colour_floor) / (1 - p.colour_floor), 0, 1)
-            r[~np.isfinite(r)] = -2.0
-            if exclude is not None:
-                half = side // 2
-                r[exclude[half:half + r.shape[0], half:half + r.shape[1]] > 0] = -2.0
-            _, mx, _, loc = cv2.minMaxLoc(r)
-            if mx > best.get(a, (-3.0,))[0]:
-                best[a] = (float(mx), _translate(*loc) @ np.vstack([M, [0, 0, 1]]))
-    # the best of each 45-degree sector: an object's near-symmetries leave strong rivals there
-    sectors: dict[int, tuple[float, np.ndarray]] = {}
-    for a, v in best.items():
-        k = int(a // 45)
-        if v[0] > sectors.get(k, (-3.0,))[0]:
-            sectors[k] = v
-    return sorted(sectors.values(), key=lambda x: -x[0])
-
-
-def _angles(p: CorrespondenceParams) -> np.ndarray:
-    """The rotations (deg) NCC grounding tries: every ``angle_step_deg``, within +-``angle_range_deg``."""
-    if p.angle_range_deg >= 180.0:
-        return np.arange(0.0, 360.0, p.angle_step_deg)
-    k = int(p.angle_range_deg // p.angle_step_deg)
-    return np.arange(-k, k + 1) * p.angle_step_deg
-
-
-def affine_views(tilts: tuple[float, ...], n_angles: int = 4) -> list[np.ndarray]:
-    """ASIFT's simulated views: 2x2 affine maps, a tilt t along a direction phi (t = 1: the identity)."""
-    out = [np.eye(2)]
-    for t in tilts:
-        if t <= 1.0:
-            continue
-        for phi in np.arange(n_angles) * np.pi / n_angles:
-            R = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
-            out.append(R.T @ np.diag([1.0, 1.0 / t]) @ R)
-    return out
-
-
-def reference_features(ref_g: np.ndarray, ref_mask: np.ndarray, p: CorrespondenceParams, sift):
-    """SIFT keypoints (K, 2) in reference pixels and descriptors (K, 128) of the masked region, detected on
-    the region itself and on affine-simulated views of it (ASIFT, Morel & Yu 2009): an object seen more
-    obliquely than in the reference still matches."""
-    import cv2
-
-    ys, xs = np.nonzero(ref_mask)
-    if len(xs) == 0:
-        return np.zeros((0, 2)), None
-    x0, y0, x1, y1 = max(xs.min() - 8, 0), max(ys.min() - 8, 0), xs.max() + 9, ys.max() + 9
-    crop, cmask = ref_g[y0:y1, x0:x1], ref_mask[y0:y1, x0:x1]
-    up = p.reference_upsample
-    crop = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
-    cmask = cv2.resize(cmask, None, fx=up, fy=up, interpolation=cv2.INTER_NEAREST)
-    pts, descs = [], []
-    h, w = crop.shape
-    for A in affine_views(p.asift_tilts):
-        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], float) @ A.T
-        off = -corners.min(0)
-        size = tuple(np.ceil(corners.max(0) + off).astype(int) + 1)
-        M = np.c_[A, off]
-        img = cv2.warpAffine(crop, M, size, flags=cv2.INTER_LINEAR) if not np.allclose(A, np.eye(2)) else crop
-        msk = cv2.warpAffine(cmask, M, size, flags=cv2.INTER_NEAREST) if not np.allclose(A, np.eye(2)) else cmask
-        kp, d = sift.detectAndCompute(img, msk)
-        if d is None or not kp:  # a small region seen steeply may hold no keypoint
-            continue
-        q = np.array([k.pt for k in kp])
-        q = (q - off) @ np.linalg.inv(A).T / up + [x0, y0]
-        pts.append(q)
-        descs.append(d)
-    if not descs:
-        return np.zeros((0, 2)), None
-    return np.concatenate(pts), np.concatenate(descs)
-
-
-def match_homography(pr: np.ndarray, dr: np.ndarray, pt: np.ndarray, dt: np.ndarray,
-                     p: CorrespondenceParams) -> tuple[np.ndarray | None, int]:
-    """Reference features (pr (K, 2), dr (K, 128)) against image features (pt (M, 2) image px, dt (M, 128)):
-    Lowe's ratio test, then a RANSAC homography (reference px -> image px) and its inlier count; None
-    with fewer than ``min_sift_inliers``."""
-    import cv2
-
-    good = [m[0] for m in cv2.BFMatcher(cv2.NORM_L2).knnMatch(dr, dt, k=2)
-            if len(m) == 2 and m[0].distance < p.ratio * m[1].distance]
-    if len(good) < p.min_sift_inliers:
-        return None, len(good)
-    A = np.float32([pr[m.queryIdx] for m in good])
-    B = np.float32([pt[m.trainIdx] for m in good])
-    H, inl = cv2.findHomography(A, B, cv2.RANSAC, p.ransac_px, maxIters=2000, confidence=0.999)
-    n = int(inl.sum()) if inl is not None else 0
-    return (H if n >= p.min_sift_inliers else None), n
-
-
-def image_features(img_g: np.ndarray, sift, exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """SIFT keypoints (M, 2) and descriptors of the whole image, the excluded pixels left out."""
-    kt, dt = sift.detectAndCompute(img_g, None if exclude is None else (exclude == 0).astype(np.uint8) * 255)
-    return np.array([k.pt for k in kt]).reshape(-1, 2), dt
-
-
-def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, centre: np.ndarray, radius: float,
-                          p: CorrespondenceParams, sift, exclude: np.ndarray | None = None) -> tuple[np.ndarray | None, int]:
-    """SIFT matches of the reference features (pr (K, 2), dr (K, 128)) against features detected in a window
-    of ``radius`` around ``centre`` of the image, enlarged x``reference_upsample`` (the ratio test then
-    only weighs competitors near the grounded object), and a RANSAC homography (reference px -> image px)."""
-    import cv2
-
-    H, W = img_g.shape
-    x0, y0 = max(int(centre[0] - radius), 0), max(int(centre[1] - radius), 0)
-    x1, y1 = min(int(centre[0] + radius) + 1, W), min(int(centre[1] + radius) + 1, H)
-    if x1 - x0 < 8 or y1 - y0 < 8 or dr is None or len(pr) < 4:
-        return None, 0
-    up = p.reference_upsample
-    crop = cv2.resize(img_g[y0:y1, x0:x1], None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
-    mask = None
-    if exclude is not None:
-        mask = cv2.resize((exclude[y0:y1, x0:x1] == 0).astype(np.uint8) * 255, crop.shape[::-1], interpolation=cv2.INTER_NEAREST)
-    kt, dt = sift.detectAndCompute(crop, mask)
-    if dt is None or len(kt) < 4:
-        return None, 0
-    return match_homography(pr, dr, np.array([k.pt for k in kt]) / up + [x0, y0], dt, p)
-
-
-def local_area_scale(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """The determinant (K,) of the homography's Jacobian at each point uv (K, 2): how much it scales areas
-    there (negative: it folds the image)."""
-    h = np.c_[uv, np.ones(len(uv))] @ H.T  # (K, 3)
-    w = h[:, 2:3]
-    J = (H[None, :2, :2] * w[:, :, None] - h[:, :2, None] * H[None, 2:3, :2]) / (w[:, :, None] ** 2)
-    return np.linalg.det(J)
-
-
-def _plausible(H: np.ndarray, poly: np.ndarray, shape, max_scale: float = 3.0, max_scale_ratio: float = np.inf
-               ) -> bool:
-    """A homography that keeps the region convex, in the image, within a sane change of size, and whose
-    perspective does not vary its scale over the region by more than ``max_scale_ratio`` (a few matches on a
-    small region can fit a steep perspective that no view of a rigid plane gives)."""
-    import cv2
-
-    q = apply_homography(H, poly).astype(np.float32)
-    if not np.isfinite(q).all() or not cv2.isContourConvex(q.reshape(-1, 1, 2)):
-        return False
-    d = local_area_scale(H, poly)
-    if not (d > 0).all() or d.max() > max_scale_ratio * d.min():
-        return False
-    a0, a1 = abs(cv2.contourArea(poly.astype(np.float32))), abs(cv2.contourArea(q))
-    inside = (q[:, 0] > -5).all() and (q[:, 1] > -5).all() and (q[:, 0] < shape[1] + 5).all() and (q[:, 1] < shape[0] + 5).all()
-    return inside and a0 > 0 and 1 / max_scale ** 2 < a1 / a0 < max_scale ** 2
-
-
-def _ecc(tmpl_g, tmask, img_g, W0, p: CorrespondenceParams) -> tuple[np.ndarray | None, float]:
-    """Dense ECC refinement of the homography W0 (template crop px -> image px); (None, 0) if it fails."""
-    import cv2
-
-    try:
-        cc, W = cv2.findTransformECCWithMask(
-            tmpl_g.astype(np.float32), img_g.astype(np.float32), tmask, np.full(img_g.shape, 255, np.uint8),
-            W0.astype(np.float32), cv2.MOTION_HOMOGRAPHY,
-            (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, 1e-6), 3)
-    except cv2.error:
-        return None, 0.0
-    return W.astype(float), float(cc)
-
-
-def classical(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
-              exclude: np.ndarray | None = None) -> dict[str, GroupMatch]:
-    """Grounding by SIFT + RANSAC homography where the region has enough matches, else by masked NCC over
-    rotations and scales (at half resolution); then dense ECC alignment of each region. ECC is kept only if
-    it stays within ``max_ecc_shift_px`` of the grounding (else the grounding stands, at its own confidence)."""
-    import cv2
-
-    cv2.setRNGSeed(0)  # RANSAC inside OpenCV: reproducible
-    ref, img_g = labels.image, _gray(image)
-    ref_g = _gray(ref)
-    sift = cv2.SIFT_create(contrastThreshold=0.02)
-    pt, dt = image_features(img_g, sift, exclude)  # once per image
-    out = {}
-    for g in labels.groups:
-        poly = labels.regions[g]
-        full_mask = _region_mask(poly, ref.shape)
-        pr, dr = reference_features(ref_g, full_mask, p, sift)  # once per group
-        H, n_inl = (None, 0) if dr is None or dt is None or len(pr) < 4 or len(pt) < 4 else \
-            match_homography(pr, dr, pt, dt, p)
-        x0, y0, x1, y1 = _crop(poly, ref.shape)
-        tmpl_g = ref_g[y0:y1 + 1, x0:x1 + 1]
-        tmask = full_mask[y0:y1 + 1, x0:x1 + 1]
-        corners = np.array([[0, 0], [x1 - x0, 0], [x1 - x0, y1 - y0], [0, y1 - y0]], float)
-        cands, how = [], ""
-        if H is not None and _plausible(H, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
-            cands.append((min(1.0, n_inl / 20.0), H))
-            how = f"sift({n_inl} inliers)"
-        if not cands or n_inl < p.strong_sift_inliers:
-            # the best placements of distinct rotations, each refined by ECC: that resolves near-symmetries
-            half = lambda a: cv2.resize(a, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)  # noqa: E731
-            tm = np.ascontiguousarray(ref[y0:y1 + 1, x0:x1 + 1])
-            found = template_search(half(tm), (half(tmask) > 127).astype(np.uint8) * 255,
-                                    half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
-                                    rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
-            S = np.diag([2.0, 2.0, 1.0])
-            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
-            cands += grounded
-            how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
-            centres: list[np.ndarray] = []
-            radius = p.window_factor * float(np.max(np.linalg.norm(poly - poly.mean(0), axis=1))) + 10
-            for _, Wg in grounded:  # features again, only near where the object may be
-                c = apply_homography(Wg, poly.mean(0)[None])[0]
-                if any(np.linalg.norm(c - q) < radius for q in centres) or len(centres) >= p.windows:
-                    continue
-                centres.append(c)
-                Hl, nl = local_sift_homography(pr, dr, img_g, c, radius, p, sift, exclude)
-                if Hl is not None and _plausible(Hl, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
-                    cands.append((min(1.0, nl / 20.0), Hl))
-                    how += f"+local sift({nl})"
-        cands = [(c, W @ _translate(x0, y0)) for c, W in cands]  # crop px -> image px
-        best = None
-        for conf0, W0 in cands:
-            W, cc = _ecc(tmpl_g, tmask, img_g, W0, p)
-            shift = np.inf if W is None else np.max(np.linalg.norm(apply_homography(W, corners)
-                                                                  - apply_homography(W0, corners), axis=1))
-            if W is not None and shift < p.max_ecc_shift_px * image.shape[1] / 512.0:
-                cand = (cc, W, how + "+ecc")
-            else:
-                cand = (conf0, W0, how)
-            if best is None or cand[0] > best[0]:
-                best = cand
-        if best is None:
-            out[g] = GroupMatch(None, 0.0, how)
-        else:
-            out[g] = GroupMatch(best[1] @ np.linalg.inv(_translate(x0, y0)), float(best[0]), best[2])
-    return out
-
-
-BACKENDS: dict[str, Callable[..., dict[str, GroupMatch]]] = {"classical": classical}
-
-
-def apply_homography(W: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    h = np.c_[uv, np.ones(len(uv))] @ W.T
-    return h[:, :2] / h[:, 2:]
-
-
-def ordered_names(labels: Labels, prompt: str | None) -> tuple[list[str], list[str]]:
-    """(label names in output order, output names). With ``prompt_objects`` the object the prompt names
-    comes first as ``target/<point>``, the others follow as ``other<k>/<point>``."""
-    if not labels.prompt_objects:
-        return labels.point_names, labels.point_names
-    named = [o for o in labels.prompt_objects if prompt and o in prompt.lower()]
-    if len(named) != 1:
-        raise ValueError(f"the prompt {prompt!r} must name exactly one of {labels.prompt_objects}")
-    order = named + [o for o in labels.prompt_objects if o != named[0]]
-    src, dst = [], []
-    for k, o in enumerate(order):
-        for n in labels.point_names:
-            if n.split("/")[0] == o:
-                src.append(n)
-                dst.append(("target" if k == 0 else f"other{k - 1}") + "/" + n.split("/", 1)[1])
-    rest = [n for n in labels.point_names if n.split("/")[0] not in labels.prompt_objects]
-    return src + rest, dst + rest
 
 
 def _parabola_peak(left: float, centre: float, right: float) -> float:
@@ -537,16 +136,15 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
     per-group diagnostics, and the apparent radius (N,) of each point's region in pixels. A group that
     further reference views label is matched from each, and the best view's match is kept."""
-    if p.backend not in BACKENDS:
-        raise ValueError(f"correspondence.backend must be one of {sorted(BACKENDS)}, got {p.backend!r}")
+    backend = backends.get("correspondence", p.backend)
+    bp = backend.params(p.backend_params)
     import cv2
 
     views = labels.all_views()
     matched: dict[str, list[tuple[int, Labels, GroupMatch]]] = {g: [] for g in labels.groups}
     failed: dict[str, tuple[int, Labels, GroupMatch]] = {}  # the first failure: its diagnostics are reported
-    p_view = replace(p, angle_range_deg=p.view_angle_range_deg)
     for k, view in enumerate(views):
-        for g, m in BACKENDS[p.backend](view, image, p if k == 0 else p_view, exclude).items():
+        for g, m in backend.fn(view, image, bp, exclude, further_view=k > 0).items():
             if m.W is not None:
                 matched[g].append((k, view, m))
             else:
@@ -586,7 +184,6 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     image = ing["rgb"][0]
     if image.shape != labels.image.shape:
         labels = labels.rescaled(image.shape[1], image.shape[0])
-    from .tracking import hand_masks  # the hand is no object: its pixels are left out of the search
 
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.camera import Camera
+from geometry import se3
+from geometry.camera import Camera
 from pipeline.stage import Output, stage
 
 

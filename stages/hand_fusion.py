@@ -35,8 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.hands import INDEX_MCP, MIDDLE_MCP, THUMB_CMC, WRIST, aria_to_openpose, openpose_to_aria
+from geometry import se3
+from geometry.rigid import kabsch
+from geometry.hands import INDEX_MCP, MIDDLE_MCP, THUMB_CMC, WRIST, aria_to_openpose, openpose_to_aria
 from pipeline.stage import Output, stage
 
 SOURCES = ("fused", "mps_landmarks")
@@ -83,19 +84,6 @@ def fuse_keypoints(kp_cam: np.ndarray, T_cam_palm: np.ndarray, T_world_cam: np.n
     return se3.apply(T_cam0_cam @ T_cam_palm @ se3.inv(palm_frame(kp_cam)), kp_cam)
 
 
-def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Per frame, the rigid T (..., 4, 4) minimising sum |T src - dst|^2 for (..., N, 3) point sets."""
-    cs, cd = src.mean(-2, keepdims=True), dst.mean(-2, keepdims=True)
-    H = np.swapaxes(src - cs, -1, -2) @ (dst - cd)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    t = cd[..., 0, :] - np.einsum("...ij,...j->...i", R, cs[..., 0, :])
-    return se3.make_T(R, t)
 
 
 def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 from pipeline.sources import DigestMemo, folder_digest
 from pipeline.stage import EpisodeSource, Output, stage
 

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.camera import Camera
+from geometry import se3
+from geometry.camera import Camera
 from pipeline.stage import Output, stage
 
-from .quality import ground_truth
+from .ground_truth import ground_truth
 
 TABLE_TAGS_XY = ((-0.22, 0.30), (0.36, 0.34), (0.36, -0.30), (-0.24, -0.22))  # on the table (world x, y)
 

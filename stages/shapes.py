@@ -25,7 +25,7 @@ import numpy as np
 
 from pipeline.stage import TASK_LEVEL, Output, stage
 
-from .hand_fusion import kabsch as rigid_fit
+from geometry.rigid import kabsch as rigid_fit
 
 
 @dataclass(frozen=True)

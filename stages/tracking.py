@@ -6,68 +6,57 @@ kept only if a backward track returns within ``fb_px`` of where it started. A vi
 covered by the hand: the fused hand's bones, projected into each frame and drawn ``hand_radius_m`` thick.
 
 A backend is one function ``track(frames, uv0, occluded, p, object_radius_px) -> (uv (N, F, 2), visible (N, F))``; another
-(CoTracker3) plugs in through ``TrackingParams.backend``.
+(CoTracker3) registers in ``stages.backends`` and is chosen by ``TrackingParams.backend``.
 
 Outputs: uv (N, F, 2) pixels (NaN where not visible) · visible (N, F) · frames (F,) episode frame indices,
 starting at 0 · hand_mask_frac (F,) fraction of the image the hand covers. Attributes: point_names.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline import se3
-from pipeline.camera import Camera
-from pipeline.hands import OPENPOSE_BONES
+from geometry import se3
+from geometry.camera import Camera
+from geometry.hands import hand_masks
 from pipeline.stage import Output, stage
+
+from . import backends
+from .backends import register
 
 
 @dataclass(frozen=True)
-class TrackingParams:
-    backend: str = "lucas_kanade"
+class LucasKanadeParams:
+    """The classical tracker's parameters (the paper used CoTracker3)."""
+
     window_px: int = 21  # LK window at 512 px width (scaled with the image)
     levels: int = 3
     fb_px: float = 1.0  # forward-backward agreement
-    hand_radius_m: float = 0.012  # finger half-width for the occlusion mask
-    hand_margin_px: float = 3.0
-    max_frames: int = 0  # 0: every frame before the first grasp
-    min_confidence: float = 0.5  # correspondences below it are not tracked
     refine: bool = True  # align each tracked view to the first frame's patch (affine ECC): no drift
     patch_px: int = 13  # refinement patch at 512 px width (31 before: its parallax drifted points 3D-wrong)
     min_ecc: float = 0.8  # a refinement correlating less with the first frame is not used
     max_refine_shift_px: float = 3.0
 
 
-def hand_masks(kp_cam0: np.ndarray, valid: np.ndarray, T_cam_cam0: np.ndarray, camera: Camera,
-               radius_m: float, margin_px: float) -> np.ndarray:
-    """(F, H, W) uint8 masks of the hand: every bone of kp_cam0 (F, 21, 3) drawn as a thick line in each
-    frame (camera poses T_cam_cam0 (F, 4, 4)); frames with an invalid hand get an empty mask."""
-    import cv2
+@dataclass(frozen=True)
+class TrackingParams:
+    backend: str = "lucas_kanade"  # a registered tracking backend (stages.backends)
+    backend_params: dict = field(default_factory=dict)  # its own parameters (name -> value)
+    hand_radius_m: float = 0.012  # finger half-width for the occlusion mask
+    hand_margin_px: float = 3.0
+    max_frames: int = 0  # 0: every frame before the first grasp
+    min_confidence: float = 0.5  # correspondences below it are not tracked
 
-    F = len(kp_cam0)
-    masks = np.zeros((F, camera.height, camera.width), np.uint8)
-    for f in range(F):
-        if not valid[f]:
-            continue
-        kp = se3.apply(T_cam_cam0[f], kp_cam0[f][None])[0]
-        uv, ok = camera.project(kp)
-        f_px = camera.params[0]
-        for a, b in OPENPOSE_BONES:
-            if not (np.isfinite(uv[a]).all() and np.isfinite(uv[b]).all()):
-                continue
-            depth = max(min(kp[a, 2], kp[b, 2]), 0.05)
-            r = int(np.ceil(f_px * radius_m / depth + margin_px))
-            cv2.line(masks[f], tuple(np.round(uv[a]).astype(int)), tuple(np.round(uv[b]).astype(int)), 255, 2 * r)
-        for j in range(21):
-            if np.isfinite(uv[j]).all():
-                r = int(np.ceil(f_px * radius_m / max(kp[j, 2], 0.05) + margin_px))
-                cv2.circle(masks[f], tuple(np.round(uv[j]).astype(int)), r, 255, -1)
-    return masks
+    def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
+        resolved = backends.get("tracking", self.backend).params(self.backend_params)
+        object.__setattr__(self, "backend_params", dataclasses.asdict(resolved))
 
 
-def window_sizes(p: TrackingParams, width: int, N: int, object_radius_px: np.ndarray | None) -> np.ndarray:
+
+
+def window_sizes(p: LucasKanadeParams, width: int, N: int, object_radius_px: np.ndarray | None) -> np.ndarray:
     """(N,) odd LK window per point: ``window_px`` (scaled with the image), no larger than the point's
     object (a window wider than a small object tracks its silhouette, not a point on it)."""
     win = np.full(N, int(round(p.window_px * width / 512.0)) | 1)
@@ -77,7 +66,8 @@ def window_sizes(p: TrackingParams, width: int, N: int, object_radius_px: np.nda
     return win
 
 
-def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: TrackingParams,
+@register("tracking", "lucas_kanade", params=LucasKanadeParams)
+def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: LucasKanadeParams,
                  object_radius_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """frames (F, H, W, 3) RGB, uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F).
     ``object_radius_px`` (N,): the apparent size of each point's object (bounds its window)."""
@@ -123,7 +113,7 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: T
 
 
 def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np.ndarray, vis: np.ndarray,
-                    p: TrackingParams, A_prev: np.ndarray | None = None,
+                    p: LucasKanadeParams, A_prev: np.ndarray | None = None,
                     max_patch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine tracked points uv (N, 2) in ``gray`` against patches of the first frame ``gray0`` around uv0
     (N, 2) with an affine ECC (initialised at the tracked point, with the previous frame's linear part
@@ -165,13 +155,9 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     return out, ok, A
 
 
-BACKENDS: dict[str, Callable[..., tuple[np.ndarray, np.ndarray]]] = {"lucas_kanade": lucas_kanade}
-
-
 @stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams)
 def tracking(inputs, params: TrackingParams) -> Output:
-    if params.backend not in BACKENDS:
-        raise ValueError(f"tracking.backend must be one of {sorted(BACKENDS)}, got {params.backend!r}")
+    backend = backends.get("tracking", params.backend)
     ing, hf, co = inputs["ingest"], inputs["hand_fusion"], inputs["correspondence"]
     first_grasp = inputs["actions"].attrs["first_grasp"]
     T_all = len(ing["t_s"])
@@ -188,7 +174,7 @@ def tracking(inputs, params: TrackingParams) -> Output:
                        params.hand_margin_px)
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
-    uv, vis = BACKENDS[params.backend](ing["rgb"][:F], uv0, masks, params, co["object_radius_px"])
+    uv, vis = backend.fn(ing["rgb"][:F], uv0, masks, backend.params(params.backend_params), co["object_radius_px"])
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

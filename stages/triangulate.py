@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from pipeline import se3
-from pipeline.camera import Camera
+from geometry import se3
+from geometry.camera import Camera
 from pipeline.stage import Output, stage
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import se3
+from geometry import se3
 from sim_eval.control import GRASPS, GraspSpec, tcp_from_action
 
 ROOT = Path(__file__).resolve().parents[1]

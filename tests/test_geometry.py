@@ -2,8 +2,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from pipeline import se3
-from pipeline.camera import fisheye624, pinhole
+from geometry import se3
+from geometry.camera import fisheye624, pinhole
 from sim_eval.record import RecordParams, rgb_camera
 
 

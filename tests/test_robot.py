@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline import se3
+from geometry import se3
 from sim_eval.franka import HOME, JOINT_LIMITS, dh_forward, panda_xml
 from sim_eval.ik import PandaIK
 from sim_eval.phone import PhoneParams, calibrate, marker_png, mujoco_camera_xml, tag_geom_xml

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.camera import fisheye624
+from geometry.camera import fisheye624
 from pipeline.cli import main as cli_main
-from pipeline.hands import openpose_to_aria
-from pipeline.se3 import apply, inv, rot_angle_deg
+from geometry.hands import openpose_to_aria
+from geometry.se3 import apply, inv, rot_angle_deg
 from pipeline.stage import EpisodeSource, Inputs
 from sim_eval.record import RecordParams, record, record_episode
 from stages.aria_reader import RecordingError
@@ -125,7 +125,7 @@ def test_wrong_time_offset_would_be_detected(recs):
     folder = recs["offset"]
     gt, meta = _gt(folder)
     out = _ingest(folder)
-    from pipeline.se3 import interpolate
+    from geometry.se3 import interpolate
     from stages.aria_reader import read_trajectory
 
     tr = read_trajectory(folder)

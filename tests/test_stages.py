@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline import se3
-from pipeline.camera import pinhole
+from geometry import se3
+from geometry.camera import pinhole
 from sim_eval.hand import HandShape, keypoints_palm
 from sim_eval.record import RecordParams, rgb_camera
 from stages.actions import ActionParams, gripper_from_distance, moving_majority
@@ -18,7 +18,8 @@ from stages.correspondence import (CorrespondenceParams, Labels, _plausible, app
                                    refine_points)
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
-from stages.hand_fusion import fuse_keypoints, kabsch, mps_offset, palm_frame
+from geometry.rigid import kabsch
+from stages.hand_fusion import fuse_keypoints, mps_offset, palm_frame
 from stages.outliers import mad_reject
 from stages.shapes import ShapeParams, complete, object_shapes
 from stages.shapes import kabsch as kabsch_rt

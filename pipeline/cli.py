@@ -4,6 +4,7 @@
                     [--force STAGE] [--only STAGE] [--scheduler local|sync|tcp://H:P] [--workers N] [--dry-run]
     egozero status  --task T
     egozero cache gc [--dry-run]
+    egozero record | train | eval | table ...   (registered by their packages: pipeline.commands)
 """
 from __future__ import annotations
 
@@ -72,9 +73,9 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
     layout, spec, cfg = _config(args, dry_run=args.dry_run)
     if args.record and spec.simulated and not args.recordings and not args.dry_run:
-        from sim_eval.record import ensure_recordings
+        from .commands import recorder
 
-        ensure_recordings(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
+        recorder("simulated")(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
     m = Runner(cfg).run()
     if args.dry_run:
         for n, s in m["stages"].items():
@@ -87,10 +88,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
                 print(f"    {len(es):4d} x {r}  ({', '.join(es[:4])}{' ...' if len(es) > 4 else ''})")
         return 0
     print(summary(m))
-    from stages.report import report_dir
+    from .runner import load_dag
 
-    report = report_dir(Path(cfg.dataset_dir) / cfg.store_name) / "summary.md"
-    if m.get("published") and report.exists():
+    dag = load_dag(cfg.dag_ref)
+    report = dag.report(Path(cfg.dataset_dir) / cfg.store_name) / "summary.md" if dag.report else None
+    if m.get("published") and report is not None and report.exists():
         print()
         print(report.read_text().rstrip())
     if m["failed"]:
@@ -134,14 +136,6 @@ def cmd_cache_gc(args: argparse.Namespace) -> int:
     return 0
 
 
-def not_yet(what: str, issue: str):
-    def run(args: argparse.Namespace) -> int:
-        print(f"egozero {what}: not implemented yet (tracked in {issue})", file=sys.stderr)
-        return 2
-
-    return run
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="egozero", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -169,29 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--dry-run", action="store_true")
     g.set_defaults(func=cmd_cache_gc)
 
-    try:
-        from sim_eval.record import add_parser as add_record
-    except ImportError:
-        add_record = None
-    if add_record is not None:
-        add_record(sub)
-    else:
-        sub.add_parser("record", help="record simulated demonstrations").set_defaults(func=not_yet("record", "issue 3"))
-    try:
-        from policies.trainer import add_parser as add_train
-    except ImportError:
-        sub.add_parser("train", help="train the point policy").set_defaults(func=not_yet("train", "issue 5"))
-    else:
-        add_train(sub)
-    try:
-        from sim_eval.evaluate import add_parser as add_eval
-    except ImportError:
-        sub.add_parser("eval", help="evaluate on the simulated Franka").set_defaults(func=not_yet("eval", "issue 6"))
-    else:
-        add_eval(sub)
-        from sim_eval.table import add_parser as add_table
+    from .commands import commands
 
-        add_table(sub)
+    for add in commands().values():  # record, train, eval, table, ... (entry points "egozero.commands")
+        add(sub)
     return ap
 
 

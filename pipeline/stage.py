@@ -111,6 +111,7 @@ class Dag:
     stages: list[Stage]
     publish: Callable[..., None] | None = None
     discover: Callable[[str], list[EpisodeSource]] | None = None
+    report: Callable[[Any], Any] | None = None  # store path -> the folder of its human-readable report
 
     def __post_init__(self) -> None:
         seen: set[str] = set()

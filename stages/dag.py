@@ -19,7 +19,7 @@ from .ingest import discover, ingest
 from .outliers import outliers
 from .point_sources import mono_depth, privileged
 from .quality import quality
-from .report import publish
+from .report import publish, report_dir
 from .shapes import shapes
 from .tracking import tracking
 from .triangulate import triangulate
@@ -27,16 +27,19 @@ from .triangulate import triangulate
 
 def build() -> Dag:
     return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, epipolar_filter, triangulate, shapes, episode,
-                       outliers, augment, quality], publish=publish, discover=discover)
+                       outliers, augment, quality], publish=publish, discover=discover,
+               report=report_dir)
 
 
 def build_mono() -> Dag:
     """The ablation with monocular depth (simulated, stages.point_sources) in place of triangulation."""
     return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, mono_depth, shapes, episode, outliers, augment,
-                       quality], publish=publish, discover=discover)
+                       quality], publish=publish, discover=discover,
+               report=report_dir)
 
 
 def build_privileged() -> Dag:
     """The upper bound: the true keypoints in place of the perceived object points (simulated recordings)."""
     return Dag(stages=[ingest, hand_fusion, actions, correspondence, tracking, privileged, shapes, episode, outliers, augment,
-                       quality], publish=publish, discover=discover)
+                       quality], publish=publish, discover=discover,
+               report=report_dir)

@@ -1,4 +1,4 @@
-"""Expert labels: ``datasets/<task>/labels.json`` + its reference image(s) (see ``sim_eval.labels``).
+"""Expert labels: ``datasets/<task>/labels.json`` + its reference image(s) (see ``sim_eval.recorder.labels``).
 
 2D points on one reference frame, in groups (an object, or one planar part of it), each with a region
 polygon. Optional further reference ``views`` label some groups again on other frames, where the object is

@@ -11,8 +11,10 @@ import numpy as np
 
 from geometry import se3
 
-from .control import GRASPS, tcp_from_action
-from .tasks import Layout
+from sim_eval.tasks import get_task
+from sim_eval.tasks.base import Layout
+
+from .control import tcp_from_action
 
 
 def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "dataset.zarr"):
@@ -46,7 +48,7 @@ class ReplayActor:
     name = "replay"
 
     def __init__(self, actions_cam0: np.ndarray, T_world_cam0: np.ndarray, task: str):
-        self.actions, self.T_world_cam0, self.spec = actions_cam0, T_world_cam0, GRASPS[task]
+        self.actions, self.T_world_cam0, self.spec = actions_cam0, T_world_cam0, get_task(task).grasp
 
     def reset(self, obs) -> None:
         self.obs, self.i, self.R_prev, self.closed_prev = obs, 0, None, False
@@ -73,25 +75,8 @@ def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") 
     return ids[:n]
 
 
-def scripted_tips(task_name: str, layout: Layout, rng: np.random.Generator, fps: float = 15.0):
-    """A freshly scripted demonstration on ``layout``: (the Demonstrator, its true thumb and index tips (world)
-    and gripper label sampled at ``fps``: (T, 7)). No sensor, no processing: what a perfect label would be."""
-    import copy
-
-    from geometry.hands import INDEX_TIP, THUMB_TIP
-    from stages.actions import ActionParams, gripper_from_distance
-
-    from .demo import Demonstrator
-    from .tasks import get_task
-
-    demo = Demonstrator(get_task(task_name), copy.deepcopy(layout), rng, start_delay=float(rng.uniform(0.4, 0.8)))
-    t = np.arange(0.0, demo.duration, 1.0 / fps)
-    kp = np.stack([demo.state(x).kp_world for x in t])
-    thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
-    grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), fps, ActionParams())
-    return demo, np.concatenate([thumb, index, grip[:, None]], 1)
-
-
 def human_tip_actions(task_name: str, layout: Layout, seed: int, fps: float = 15.0) -> np.ndarray:
     """(T, 7): the true tips and gripper label of a scripted demonstration on ``layout`` (``--actor human``)."""
+    from sim_eval.recorder.demo import scripted_tips
+
     return scripted_tips(task_name, layout, np.random.default_rng(seed), fps)[1]

@@ -9,21 +9,13 @@ from scipy.spatial.transform import Rotation
 
 from geometry.se3 import look_at, make_T
 
-from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
-from .tasks import Keyframe, Layout, Task, door_T, handle_world
-
-REST_POS = (-0.22, -0.28, 0.28)  # world, z above the table top: the mean start of every demonstration
-REST_YAW, REST_PITCH = 0.25, 0.3
-R_BASE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # palm axes in world: fingers +x, palm down
+from sim_eval.tasks.base import Keyframe, Layout, Task
+from sim_eval.world.hand import REST_PITCH, REST_POS, REST_YAW, HandShape, keypoints_palm, palm_rotation, pinch_midpoint_palm
 
 
 def min_jerk(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
     return s ** 3 * (10 - 15 * s + 6 * s * s)
-
-
-def palm_rotation(yaw: float, pitch: float) -> np.ndarray:
-    return Rotation.from_euler("z", yaw).as_matrix() @ R_BASE @ Rotation.from_euler("x", pitch).as_matrix()
 
 
 @dataclass
@@ -32,7 +24,7 @@ class HandState:
     kp_world: np.ndarray  # (21, 3) OpenPose order
     closure: float
     poses: dict[str, np.ndarray]  # object name -> T_world_object
-    door: float
+    joints: dict[str, float]  # ``object/part`` -> angle (rad)
 
 
 class Demonstrator:
@@ -41,7 +33,7 @@ class Demonstrator:
     def __init__(self, task: Task, layout: Layout, rng: np.random.Generator, start_delay: float):
         self.task, self.layout = task, layout
         self.shape = HandShape(float(rng.uniform(0.88, 1.12)))
-        kfs = task.keyframes(task, layout, rng)
+        kfs = task.keyframes(layout, rng)
         h = layout.table_height
         # the hand starts raised above the near middle of the workspace, open: where the robot starts
         rest = Keyframe(0.0, tuple(np.add(REST_POS, (rng.normal(0, 0.03), rng.normal(0, 0.04), h + rng.normal(0, 0.02)))),
@@ -63,30 +55,36 @@ class Demonstrator:
         s = (t - self.times[i]) / k.duration if k.duration > 0 else 1.0
         return i, float(min_jerk(np.array(s)))
 
-    def _door(self, t: float) -> float:
+    def _joint(self, name: str, t: float) -> float:
+        """The angle of the part ``name`` at t: min-jerk between the keyframes that set it."""
         angle = 0.0
         for i, k in enumerate(self.keyframes):
-            if k.door is None:
+            target = dict(k.joints).get(name)
+            if target is None:
                 continue
             prev = angle
             if t >= self.times[i + 1]:
-                angle = k.door
+                angle = target
             elif t > self.times[i]:
                 s = float(min_jerk(np.array((t - self.times[i]) / k.duration)))
-                return prev + s * (k.door - prev)
+                return prev + s * (target - prev)
             else:
                 return prev
         return angle
 
+    def joints(self, t: float) -> dict[str, float]:
+        return {j: self._joint(j, t) for j in self.task.joint_names()}
+
     def _pos(self, k: Keyframe, t: float) -> np.ndarray:
-        return handle_world(self.layout, self._door(t)) if k.pos is None else np.asarray(k.pos, float)
+        """The keyframe's pinch point: a world point, or a part's site as the part turns."""
+        return self.task.site_world(self.layout, k.pos, self.joints(t)) if isinstance(k.pos, str) else np.asarray(k.pos, float)
 
     def pinch_pose(self, t: float) -> tuple[np.ndarray, float]:
         """T_world_pinch (pinch point, palm orientation) and closure at time t."""
         i, s = self._seg(t)
         k = self.keyframes[i]
         prev = self.keyframes[i - 1] if i > 0 else self.rest
-        if k.pos is None:
+        if isinstance(k.pos, str):
             p = self._pos(k, t)
         else:
             p0 = self._pos(prev, self.times[i]) if i > 0 else np.asarray(self.rest.pos)
@@ -103,9 +101,9 @@ class Demonstrator:
         # pinch trajectory, so closing the hand on the object does not shift the pinch sideways
         T_palm = make_T(R, T_pinch[:3, 3] - R @ pinch_midpoint_palm(self.shape, closure))
         kp = keypoints_palm(self.shape, closure) @ R.T + T_palm[:3, 3]
-        door = self._door(t)
+        joints = self.joints(t)
         poses = dict(self.layout.poses)
-        for obj in {k.attach for k in self.keyframes if k.attach and k.attach != "oven_door"}:
+        for obj in {k.attach for k in self.keyframes if k.attach}:
             segs = [i for i, k in enumerate(self.keyframes) if k.attach == obj]
             t0, t1 = self.times[segs[0]], self.times[segs[-1] + 1]
             if obj not in self._attach_cache:
@@ -115,7 +113,7 @@ class Demonstrator:
             if t >= t0:
                 Tp, _ = self.pinch_pose(min(t, t1))
                 poses[obj] = Tp @ T_pinch_obj
-        return HandState(T_palm, kp, closure, poses, door)
+        return HandState(T_palm, kp, closure, poses, joints)
 
     def final_state(self) -> HandState:
         return self.state(self.duration)
@@ -152,3 +150,20 @@ class Head:
         roll = Rotation.from_euler("z", self.roll + 0.02 * np.sin(0.7 * t)).as_matrix()
         T[:3, :3] = T[:3, :3] @ roll
         return T
+
+
+def scripted_tips(task_name: str, layout: Layout, rng: np.random.Generator, fps: float = 15.0):
+    """A freshly scripted demonstration on ``layout``: (the Demonstrator, its true thumb and index tips (world)
+    and gripper label sampled at ``fps``: (T, 7)). No sensor, no processing: what a perfect label would be."""
+    import copy
+
+    from geometry.hands import INDEX_TIP, THUMB_TIP
+    from sim_eval.tasks import get_task
+    from stages.actions import ActionParams, gripper_from_distance
+
+    demo = Demonstrator(get_task(task_name), copy.deepcopy(layout), rng, start_delay=float(rng.uniform(0.4, 0.8)))
+    t = np.arange(0.0, demo.duration, 1.0 / fps)
+    kp = np.stack([demo.state(x).kp_world for x in t])
+    thumb, index = kp[:, THUMB_TIP], kp[:, INDEX_TIP]
+    grip = gripper_from_distance(np.linalg.norm(thumb - index, axis=1), np.ones(len(t), bool), fps, ActionParams())
+    return demo, np.concatenate([thumb, index, grip[:, None]], 1)

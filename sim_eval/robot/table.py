@@ -20,10 +20,18 @@ import numpy as np
 
 from .evaluate import ActorSpec, evaluate, params_from_sets, wilson
 
-# the paper's real-robot successes out of 15 (facts.md section 1); None where the paper has no such row
-PAPER = {"vision": {"bread": 0, "oven": 0, "fruit": 0}, "affordance": {"bread": 0, "oven": 12, "fruit": 7},
-         "no_augmentation": {"bread": 0, "oven": 0, "fruit": 0}, "mono_depth": {"bread": 0, "oven": 0, "fruit": 0},
-         "egozero": {"bread": 11, "oven": 13, "fruit": 11}, "privileged": None}
+
+
+def paper_figures(tasks: list[str], rows) -> dict[str, dict[str, int] | None]:
+    """Row -> task -> the paper's real-robot successes out of 15 (each task module's ``paper``; facts.md
+    section 1); None where the paper has no such row."""
+    from sim_eval.tasks import get_task
+
+    out = {}
+    for r in rows:
+        cells = {t: get_task(t).paper[r.name] for t in tasks if get_task(t).paper.get(r.name) is not None}
+        out[r.name] = cells or None
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,7 +91,7 @@ def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str
                                            "point_error_mm_median": r["point_error_mm_median"]}
             print(f"{task:6s} {row.name:16s} {r['successes']}/{r['episodes']}")
     return {"tasks": tasks, "rows": [dataclasses.asdict(r) for r in rows], "episodes": episodes,
-            "eval_sets": base_sets, "cells": cells, "paper": PAPER}
+            "eval_sets": base_sets, "cells": cells, "paper": paper_figures(tasks, rows)}
 
 
 def markdown(t: dict) -> str:
@@ -132,7 +140,9 @@ def cmd_table(args: argparse.Namespace) -> int:
     from pipeline.tasks import Layout
 
     root = Layout.from_env(args.root).root
-    tasks = [x for x in args.tasks.split(",") if x]
+    from sim_eval.tasks import task_names
+
+    tasks = [x for x in args.tasks.split(",") if x] or task_names()
     wanted = [x for x in args.rows.split(",") if x] if args.rows else [r.name for r in ROWS]
     unknown = set(wanted) - {r.name for r in ROWS}
     if unknown:
@@ -151,7 +161,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("table", help="the paper's Table 1 in simulation (baselines and ablations)")
-    p.add_argument("--tasks", default="bread,oven,fruit")
+    p.add_argument("--tasks", default="", help="comma-separated (default: every registered task)")
     p.add_argument("--rows", default="", help="comma-separated subset of: " + ",".join(r.name for r in ROWS))
     p.add_argument("--episodes", type=int, default=15)
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")

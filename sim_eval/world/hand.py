@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 _MCP_X = {"index": 0.024, "middle": 0.003, "ring": -0.017, "pinky": -0.035}
 _MCP_Y = {"index": 0.085, "middle": 0.088, "ring": 0.083, "pinky": 0.074}
@@ -63,3 +64,15 @@ def pinch_midpoint_palm(shape: HandShape, closure: float = 1.0) -> np.ndarray:
     """The midpoint of the thumb and index tips at ``closure`` (default: where they meet), palm frame (3,)."""
     kp = keypoints_palm(shape, closure)
     return 0.5 * (kp[4] + kp[8])
+
+
+# The pose every demonstration starts from (and the robot too): the pinch point raised above the near right of
+# the workspace (world, z above the table top), the fingers' yaw and pitch.
+REST_POS = (-0.22, -0.28, 0.28)
+REST_YAW, REST_PITCH = 0.25, 0.3
+R_BASE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # palm axes in world: fingers +x, palm down
+
+
+def palm_rotation(yaw: float, pitch: float) -> np.ndarray:
+    """R_world_palm (3, 3) of a hand whose fingers point at ``yaw`` in the table plane, tipped down by ``pitch``."""
+    return Rotation.from_euler("z", yaw).as_matrix() @ R_BASE @ Rotation.from_euler("x", pitch).as_matrix()

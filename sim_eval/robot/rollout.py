@@ -8,8 +8,8 @@
 4. The actor runs closed-loop at the control rate for the task's horizon; then the scene settles and the
    task's success predicate is read.
 
-Actors: ``PolicyActor`` (a trained point policy, its chunks temporally aggregated, the history filled with the
-start action) and ``OracleActor`` (scripted, sees the true poses).
+The actors are ``sim_eval.robot.actors``'; the task module supplies the horizon, the grasp, the moved object
+and the failure phases.
 """
 from __future__ import annotations
 
@@ -21,13 +21,14 @@ import numpy as np
 
 from geometry import se3
 
-from .control import GRASPS, ControlParams, Controller, rest_fingertips, tcp_from_action
+from sim_eval.tasks import get_task
+
+from .actors import Observation
+from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
 from .perception import PhonePoints, complete_points, correspondence_points, privileged_points, render_phone
 from .phone import calibrate
-from .robot_scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
-from .tasks import get_task
+from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
-HORIZON = {"bread": 90, "oven": 70, "fruit": 100}  # control steps at 10 Hz (the demonstrations take 6-9 s)
 EVAL_DOMAIN = 0xE7A1  # evaluation seeds are drawn from their own SeedSequence domain
 
 
@@ -35,7 +36,7 @@ EVAL_DOMAIN = 0xE7A1  # evaluation seeds are drawn from their own SeedSequence d
 class EvalParams:
     episodes: int = 15
     seed: int = 0
-    horizon_steps: int = 0  # 0: the task's default (HORIZON)
+    horizon_steps: int = 0  # 0: the task's default (Task.horizon_steps)
     settle_s: float = 1.0
     table_height: float = 0.0  # 0: drawn from the task's table heights
     object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
@@ -62,138 +63,6 @@ def make_scene(task_name: str, index: int, p: EvalParams) -> RobotScene:
     return RobotScene.build(task, layout, p.scene, int(rng.integers(1 << 30)))
 
 
-@dataclass
-class Observation:
-    rgb: np.ndarray  # (H, W, 3) phone frame at the start
-    depth: np.ndarray  # (H, W) metres
-    T_base_cam: np.ndarray  # (4, 4) the ArUco estimate
-    T_world_base: np.ndarray
-    points: PhonePoints | None  # the object points in the phone frame
-    start_action_cam: np.ndarray  # (7,) the start action (thumb, index, gripper) in the phone frame
-    T_world_tcp0: np.ndarray  # (4, 4) the robot's start
-    table_z_base: float = 0.0
-
-
-class _ScriptedActor:
-    """An actor that plays a precomputed list of (T_world_tcp, closed) commands, one per control step."""
-
-    cmds: list[tuple[np.ndarray, bool]]
-
-    def act(self) -> tuple[np.ndarray, bool]:
-        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
-        self.i += 1
-        return cmd
-
-    def horizon(self) -> int:
-        return len(self.cmds)
-
-
-class OracleActor(_ScriptedActor):
-    name = "oracle"
-
-    def __init__(self, scene: RobotScene, control_hz: float):
-        from .oracle import interpolate, plan
-
-        self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), control_hz)
-        self.i = 0
-
-    def reset(self, obs: Observation) -> None:
-        self.i = 0
-
-
-class PolicyActor:
-    """A point policy, closed-loop: object points and actions in the phone frame."""
-
-    name = "policy"
-
-    def __init__(self, policy, task: str):
-        from policies.inference import Agent
-
-        self.agent = Agent(policy)
-        self.spec = GRASPS[task]
-
-    def reset(self, obs: Observation) -> None:
-        self.obs = obs
-        R_world_cam = (obs.T_world_base @ obs.T_base_cam)[:3, :3]  # the base stands upright: gravity is -z world
-        self.agent.reset(obs.points.points_cam, obs.start_action_cam, R_world_cam.T @ np.array([0.0, 0.0, -1.0]))
-        self.R_prev, self.closed_prev = None, False
-
-    def act(self) -> tuple[np.ndarray, bool]:
-        a = self.agent.step()
-        tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
-        T_base_tcp, closed = tcp_from_action(np.concatenate([tips[0], tips[1], a[6:7]]), self.spec, self.R_prev,
-                                             self.obs.table_z_base, self.closed_prev)
-        self.R_prev, self.closed_prev = T_base_tcp[:3, :3], closed
-        return self.obs.T_world_base @ T_base_tcp, closed
-
-
-class _ImageAct:
-    """An ImagePolicy behind the point policy's ``act`` (the Agent feeds it the prepared first frame)."""
-
-    def __init__(self, model):
-        self.model, self.cfg = model, model.cfg
-
-    def act(self, image: np.ndarray, history: np.ndarray) -> np.ndarray:
-        import torch
-
-        with torch.no_grad():
-            return self.model(torch.as_tensor(np.asarray(image, np.float32)[None]), torch.as_tensor(np.asarray(history, np.float32))[None]
-                              )[0].numpy().astype(np.float64)
-
-
-class VisionActor(PolicyActor):
-    """The image baseline: the first phone frame in place of the object points; the rest as the policy."""
-
-    name = "vision"
-
-    def __init__(self, model, task: str):
-        from policies.inference import Agent
-
-        self.agent = Agent(_ImageAct(model))
-        self.spec = GRASPS[task]
-        self.image_size = model.image
-
-    def reset(self, obs: Observation) -> None:
-        from policies.vision import prepare_image
-
-        self.obs = obs
-        self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
-        self.R_prev, self.closed_prev = None, False
-
-
-class AffordanceActor(_ScriptedActor):
-    """The affordance baseline: the predicted grasp and release (thumb + index tips, phone frame), executed
-    open loop: above the grasp, down, close, a straight path to the release, open."""
-
-    name = "affordance"
-
-    def __init__(self, model, task: str, control_hz: float):
-        self.model, self.spec, self.hz = model, GRASPS[task], control_hz
-
-    def reset(self, obs: Observation) -> None:
-        import torch
-
-        from .oracle import Waypoint, interpolate
-
-        with torch.no_grad():
-            gr = self.model(torch.as_tensor(obs.points.points_cam[None], dtype=torch.float32))[0].numpy()
-        T_base_tcp0 = se3.inv(obs.T_world_base) @ obs.T_world_tcp0
-        poses = []
-        R_prev = T_base_tcp0[:3, :3]
-        for tips in gr:
-            tb = se3.apply(obs.T_base_cam, tips.reshape(2, 3)[None].astype(float))[0]
-            T, _ = tcp_from_action(np.r_[tb[0], tb[1], 1.0], self.spec, R_prev, obs.table_z_base)
-            R_prev = T[:3, :3]
-            poses.append(obs.T_world_base @ T)
-        grasp, release = poses
-        pre = grasp.copy()
-        pre[:3, 3] -= 0.08 * grasp[:3, 2]  # back along the approach
-        wps = [Waypoint(pre, False, 1.5), Waypoint(grasp, False, 1.0), Waypoint(grasp, True, 0.6),
-               Waypoint(release, True, 2.5), Waypoint(release, False, 0.5)]
-        self.cmds = interpolate(obs.T_world_tcp0, False, wps, self.hz)
-        self.i = 0
-
-
 def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
     """Move the robot to the start (the TCP at the mean demonstration start); the start action (7,), world."""
     from .franka import HOME
@@ -201,8 +70,7 @@ def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
     thumb, index = rest_fingertips(scene.layout.table_height)
     a_world = np.concatenate([thumb, index, [-1.0]])
     tips_b = se3.apply(se3.inv(scene.T_world_base), np.stack([thumb, index])[None])[0]
-    T_b, _ = tcp_from_action(np.concatenate([tips_b[0], tips_b[1], [-1.0]]), GRASPS[scene.task.name],
-                             None, 0.0)
+    T_b, _ = tcp_from_action(np.concatenate([tips_b[0], tips_b[1], [-1.0]]), scene.task.grasp, None, 0.0)
     q = np.array(HOME)
     for _ in range(10):  # a large reorientation from home takes more than one control step's iterations
         q, err = ctrl.ik.solve(scene.T_world_base @ T_b, q)
@@ -222,13 +90,9 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     T_world_cam = scene.T_world_base @ T_base_cam
     tips_cam = se3.apply(se3.inv(T_world_cam), np.stack([a_world[:3], a_world[3:6]])[None])[0]
     start_cam = np.concatenate([tips_cam[0], tips_cam[1], a_world[6:]])
-    prompt = None
-    if scene.task.name == "fruit":
-        from .tasks import prompt as task_prompt
-
-        prompt = task_prompt(scene.task, scene.layout)
+    prompt = scene.task.prompt(scene.layout)
     if p.points == "privileged":
-        from stages.correspondence import Labels, ordered_names
+        from stages.labels import Labels, ordered_names
 
         labels = Labels.load(labels_file)
         _, names = ordered_names(labels, prompt)
@@ -275,7 +139,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     point_err = 1000 * np.linalg.norm(obs.points.points_cam - true_pts, axis=1)
     actor = actor_factory(scene)
     actor.reset(obs)
-    horizon = p.horizon_steps or (actor.horizon() if hasattr(actor, "horizon") else HORIZON[task_name])
+    horizon = p.horizon_steps or (actor.horizon() if hasattr(actor, "horizon") else scene.task.horizon_steps)
     frames = []
     renderer = None
     if video_path is not None:
@@ -284,10 +148,11 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         renderer = mujoco.Renderer(scene.model, vh, vw)
     ik_err, t_ctrl = [], 0.0
     tcp_path, cmd_path, closed_path, object_path = [], [], [], []
-    moved = _moved_object(scene)
+    moved = scene.task.moved_object(scene.layout)
     moved_id = scene.model.body(moved).id if moved else -1
     z0 = float(scene.data.xpos[moved_id, 2]) if moved else 0.0
-    rise, door_max, ever_closed = 0.0, 0.0, False
+    rise, ever_closed = 0.0, False
+    joint_max = {j: 0.0 for j in scene.task.joint_names()}
     first_grasp = None  # the command and the moved object where the gripper first closes
     for step in range(horizon):
         tc = time.perf_counter()
@@ -305,8 +170,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         ever_closed |= bool(closed)
         if moved:
             rise = max(rise, float(scene.data.xpos[moved_id, 2]) - z0)
-        else:
-            door_max = max(door_max, scene.door_angle())
+        for j, a in scene.joint_angles().items():
+            joint_max[j] = max(joint_max[j], a)
         tcp_path.append(scene.T_world_tcp()[:3, 3].tolist())
         closed_path.append(bool(closed))
         cmd_path.append(np.asarray(T_cmd)[:3, 3].tolist())
@@ -318,7 +183,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     for _ in range(int(p.settle_s / scene.model.opt.timestep)):
         mujoco.mj_step(scene.model, scene.data)
     ok, reason = scene.success()
-    phase = _phase(ok, ever_closed, rise, door_max, moved)
+    phase = "success" if ok else scene.task.failure_phase(ever_closed, rise, joint_max)
     if renderer is not None:
         renderer.update_scene(scene.data, camera="phone")
         frames.append(renderer.render().copy())
@@ -326,7 +191,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         _write_video(video_path, frames, p.control.control_hz)
     return {"task": task_name, "episode": index, "success": bool(ok), "reason": reason, "phase": phase,
             "object_rise_cm": 100 * rise if moved else None,
-            "door_max_deg": float(np.degrees(door_max)) if not moved else None,
+            "joint_max_deg": {j: float(np.degrees(a)) for j, a in joint_max.items()} or None,
             "actor": getattr(actor, "name", type(actor).__name__), "steps": len(ik_err),
             "control_steps_per_s": len(ik_err) / max(t_ctrl, 1e-9), "wall_s": time.perf_counter() - t0,
             "ik_error_mm_p95": float(np.percentile(1000 * np.array(ik_err), 95)) if ik_err else None,
@@ -337,24 +202,6 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "table_height": scene.layout.table_height, "target": scene.layout.target,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,
             "gripper_closed_path": closed_path, "object_path": object_path or None, "first_grasp": first_grasp}
-
-
-def _moved_object(scene: RobotScene) -> str | None:
-    """The body a pick-and-place task moves (None: the oven, whose door angle is followed instead)."""
-    if scene.task.name == "fruit":
-        return scene.layout.target
-    return "bread" if scene.task.name == "bread" else None
-
-
-def _phase(ok: bool, ever_closed: bool, rise_m: float, door_max_rad: float, moved: str | None) -> str:
-    """How far an episode got: success, or where it stopped (a coarse failure class for the report)."""
-    if ok:
-        return "success"
-    if not ever_closed:
-        return "never closed the gripper"
-    if moved:
-        return "grasp missed (object never lifted 3 cm)" if rise_m < 0.03 else "lifted, not placed on the target"
-    return "door never opened 15 deg" if door_max_rad < np.radians(15) else "door opened part way, < 60 deg at the end"
 
 
 def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:

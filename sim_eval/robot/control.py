@@ -2,7 +2,7 @@
 
 An action (7,) is the thumb tip, the index tip (robot frame, metres) and the gripper (+1 closed, -1 open).
 The TCP goes to the midpoint of the two tips, moved by the task's pad offset along the approach. The
-approach direction is the task's default (``down`` for pick-and-place; ``forward`` and pitched 40 deg down
+approach direction is the task's grasp spec (``Task.grasp``: ``down`` for pick-and-place; ``forward`` and pitched 40 deg down
 for the oven's handle); the gripper's closing axis is the thumb-to-index direction (``thumb_index``) or, for
 a handle grasped across its bar, in the vertical plane of the approach, which is perpendicular to the
 thumb-to-index direction (``across``). Of the two equivalent gripper orientations (closing axis +-), the one nearer the previous
@@ -17,29 +17,11 @@ import numpy as np
 
 from geometry import se3
 
+from sim_eval.tasks.base import GraspSpec
+from sim_eval.world.hand import (REST_PITCH, REST_POS, REST_YAW, HandShape, keypoints_palm, palm_rotation,
+                                 pinch_midpoint_palm)
+
 from .franka import FINGER_CLOSED_CMD, FINGER_MAX
-
-
-@dataclass(frozen=True)
-class GraspSpec:
-    approach: str = "down"  # down | forward (towards the object, pitched down by ``pitch_deg``)
-    closing: str = "thumb_index"  # thumb_index | across
-    pitch_deg: float = 0.0  # forward approach: below the horizontal
-    # the closing axis is the thumb -> index direction turned by this much about the vertical (a retargeting
-    # constant; 0: the demonstrators' pinch axis lies across the object, as the simulated ones' does)
-    closing_yaw_offset_deg: float = 0.0
-    hold_yaw_closed: bool = True  # the orientation set while the gripper was open is kept while it is closed
-    pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
-    min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
-
-
-GRASPS = {
-    # the TCP is at the pads' tips; the pads reach 2 cm back from it. A person pinches the slice on its top
-    # face (1.6 cm up), a fruit 5 mm above its middle, the oven handle on its bar's axis.
-    "bread": GraspSpec("down", "thumb_index", pad_offset_m=0.030),
-    "fruit": GraspSpec("down", "thumb_index", pad_offset_m=0.025),
-    "oven": GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.010, min_height_m=0.06),
-}
 
 
 @lru_cache(maxsize=None)
@@ -47,9 +29,6 @@ def hand_pinch_yaw_offset_deg(closure: float = 0.35, pitch: float = 0.7) -> floa
     """The angle (deg) that turns the simulated hand's thumb -> index direction, projected on the table, onto
     its palm's lateral axis (across the fingers), at a closure where the gripper label switches (tips ~5.5 cm
     apart) and a typical pitch: the retargeting constant between this hand and a parallel gripper."""
-    from .demo import palm_rotation
-    from .hand import HandShape, keypoints_palm
-
     kp = keypoints_palm(HandShape(1.0), closure)
     R = palm_rotation(0.0, pitch)
     v, lateral = R @ (kp[8] - kp[4]), R[:, 0]
@@ -143,9 +122,6 @@ class Controller:
 def rest_fingertips(table_height: float) -> tuple[np.ndarray, np.ndarray]:
     """Thumb and index tips (3,), world, of the mean demonstrator's open hand at the mean start pose of every
     demonstration: the robot starts there, with its policy history filled with this action."""
-    from .demo import REST_PITCH, REST_POS, REST_YAW, palm_rotation
-    from .hand import HandShape, keypoints_palm, pinch_midpoint_palm
-
     shape = HandShape(1.0)
     R = palm_rotation(REST_YAW, REST_PITCH)
     p = np.add(REST_POS, (0.0, 0.0, table_height))

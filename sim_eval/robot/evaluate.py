@@ -41,13 +41,13 @@ class ActorSpec:
             import zarr
 
             return ("replay:" + dict(zarr.open_group(self.run_dir, mode="r").attrs)["content_key"] + ":"
-                    + code_fingerprint("sim_eval.replay"))
+                    + code_fingerprint("sim_eval.robot.replay"))
         if self.kind == "human":
-            return "human:" + code_fingerprint("sim_eval.replay")
+            return "human:" + code_fingerprint("sim_eval.robot.replay")
         return self.kind
 
     def make(self, task: str):
-        from .rollout import OracleActor, PolicyActor
+        from .actors import OracleActor, PolicyActor
 
         if self.kind == "oracle":
             return lambda scene, p: OracleActor(scene, p.control.control_hz)
@@ -64,7 +64,7 @@ class ActorSpec:
 
             from policies.affordance import load_affordance
 
-            from .rollout import AffordanceActor
+            from .actors import AffordanceActor
 
             torch.set_num_threads(1)
             model = load_affordance(Path(self.run_dir))
@@ -74,7 +74,7 @@ class ActorSpec:
 
             from policies.vision import load_vision
 
-            from .rollout import VisionActor
+            from .actors import VisionActor
 
             torch.set_num_threads(1)
             model = load_vision(Path(self.run_dir))
@@ -95,7 +95,10 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def eval_key(task: str, actor: ActorSpec, p: EvalParams) -> str:
     q = dataclasses.replace(p, episodes=0, video_episodes=0)  # more episodes or videos extend, not change, a run
-    return hash_parts("eval", task, actor.key(), dataclasses.asdict(q), code_fingerprint("sim_eval.rollout"))
+    from sim_eval.tasks import task_module
+
+    return hash_parts("eval", task, actor.key(), dataclasses.asdict(q), code_fingerprint("sim_eval.robot.rollout"),
+                      code_fingerprint(task_module(task)))
 
 
 def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file: str, out_dir: str,
@@ -148,7 +151,7 @@ def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: 
 
     labels_file = root / "datasets" / task / "labels.json"
     if not labels_file.exists():
-        raise FileNotFoundError(f"no expert labels {labels_file}: make them with `python -m sim_eval.labels --task {task}`")
+        raise FileNotFoundError(f"no expert labels {labels_file}: make them with `python -m sim_eval.recorder.labels --task {task}`")
     key = eval_key(task, actor, p)
     out = Path(out_dir) if out_dir else root / "evals" / task / key[:16]
     out.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,10 @@ and the labels are the true keypoints projected into it. Writes ``datasets/<task
      "views": [{"image", "groups", "points", "regions"}, ...]}  # optional: further reference frames
                                        # labelling some groups again, seen from other sides
 
-    python -m sim_eval.labels --task bread
+    python -m sim_eval.recorder.labels --task bread
+
+The groups, further views and part outlines are the task module's (``label_groups``, ``extra_views``,
+``part_outlines``).
 """
 from __future__ import annotations
 
@@ -25,35 +28,6 @@ from pathlib import Path
 import numpy as np
 
 REFERENCE_SEED = 990_001  # recording seeds are SeedSequence draws; this one is reserved for the labels
-
-# points matched together: each object, with the oven's top split from its front
-GROUPS = {
-    "bread": {"bread": ["bread/corner_fl", "bread/corner_fr", "bread/corner_bl", "bread/corner_br", "bread/centre",
-                        "bread/edge_f"],
-              "plate": ["plate/centre", "plate/rim_n", "plate/rim_s", "plate/rim_e", "plate/rim_w"]},
-    "oven": {"oven_top": ["oven/top_fl", "oven/top_fr", "oven/top_bl"],
-             "oven_front": ["oven/knob", "oven/handle_l", "oven/handle_r", "oven/door_tl", "oven/door_tr",
-                            "oven/handle_c"]},
-    "fruit": {"lemon": ["lemon/top"], "lime": ["lime/top"], "tangerine": ["tangerine/top"],
-              "bowl": ["bowl/centre", "bowl/far_l", "bowl/far_r", "bowl/near_l", "bowl/near_r"]},
-}
-PROMPT_OBJECTS = {"fruit": ["lemon", "lime", "tangerine"]}
-# groups labelled on further reference frames (the next reserved seeds), and how many: the bowl is a 3D
-# object seen from a different side in each demonstration, and one view's homography cannot carry its
-# points to another side (measured on 16 demonstrations: the bowl's correspondence error 11.1 px with
-# the one reference, 2.0 px with the best of 8 views by region correlation)
-EXTRA_VIEWS = {"fruit": (("bowl",), 7)}
-# a part whose region is its surface's outline (object frame), not the hull of its points: the oven's top
-# points sit inside its corners, and their hull would leave the matcher a third of the top
-def _box_top_outline(spec) -> list[tuple[float, float, float]]:
-    """The four corners of the top face of an object's first geom (a box), object frame."""
-    g = spec.geoms[0]
-    (hx, hy, hz), (x, y, z) = g.size, g.pos
-    return [(x + sx * hx, y + sy * hy, z + hz) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
-
-
-PART_OUTLINES = {"oven_top": ("oven", _box_top_outline)}
-
 
 def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
     """Points (M, 3) on the surface of every geom of an object (box corners, cylinder rims, ellipsoid and
@@ -116,8 +90,7 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
     import cv2
 
     from geometry import se3
-
-    from .tasks import get_task
+    from sim_eval.tasks import get_task
 
     spec = get_task(task)
     spec_names = {o.name for o in spec.objects}
@@ -126,8 +99,8 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
         if g in spec_names:
             q, ok = cam.project(silhouette_world(spec.spec(g), poses_cam[g]))
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
-        elif g in PART_OUTLINES:
-            obj, outline_of = PART_OUTLINES[g]
+        elif g in spec.part_outlines:
+            obj, outline_of = spec.part_outlines[g]
             q, ok = cam.project(se3.apply(poses_cam[obj], np.array(outline_of(spec.spec(obj)), float)[None])[0])
             hull = cv2.convexHull(q[ok].astype(np.float32))[:, 0]
         elif len(pts) >= 3:
@@ -145,11 +118,14 @@ def _uv_json(names, uv) -> dict:
 def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512) -> dict:
     import cv2
 
+    from sim_eval.tasks import get_task
+
+    spec = get_task(task)
     img, cam, poses, names, pts_cam = _reference(task, seed, width)
     uv, vis = cam.project(pts_cam)
     if not vis.all():
         raise RuntimeError(f"reference seed {seed}: points outside the image: {[n for n, v in zip(names, vis) if not v]}")
-    groups = GROUPS[task]
+    groups = spec.label_groups
     grouped = sorted(p for g in groups.values() for p in g)
     if grouped != sorted(names):
         raise RuntimeError(f"labels groups for {task} do not cover its points: {sorted(set(names) ^ set(grouped))}")
@@ -158,9 +134,9 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     cv2.imwrite(str(out_dir / "reference.png"), img)
     labels = {"task": task, "image": "reference.png", "camera": cam.to_dict(), "point_names": names,
               "groups": groups, "points": _uv_json(names, uv), "regions": regions,
-              "prompt_objects": PROMPT_OBJECTS.get(task, []),
+              "prompt_objects": list(spec.prompt_objects),
               "source": f"simulated: first frame of the recording with seed {seed}, true keypoints projected"}
-    view_groups, count = EXTRA_VIEWS.get(task, ((), 0))
+    view_groups, count = spec.extra_views
     mine = [n for g in view_groups for n in groups[g]]  # the points the further views label
     sub = {g: groups[g] for g in view_groups}
     views, s = [], seed
@@ -191,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", required=True)
     ap.add_argument("--out", default=None, help="default: datasets/<task>")
     a = ap.parse_args(argv)
-    out = Path(a.out) if a.out else Path(__file__).resolve().parents[1] / "datasets" / a.task
+    out = Path(a.out) if a.out else Path(__file__).resolve().parents[2] / "datasets" / a.task
     labels = make_labels(a.task, out)
     print(f"{a.task}: {len(labels['points'])} labelled points -> {out / 'labels.json'}")
     return 0

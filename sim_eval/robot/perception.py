@@ -65,7 +65,8 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     large as in the reference frame (ratio of focal lengths); uv come back at the phone's resolution."""
     import cv2
 
-    from stages.correspondence import CorrespondenceParams, Labels, map_labels, ordered_names
+    from stages.correspondence import CorrespondenceParams, map_labels
+    from stages.labels import Labels, ordered_names
 
     p = params or CorrespondenceParams()
     import json
@@ -115,25 +116,13 @@ def store_shapes(store_path: str, names: tuple[str, ...]) -> dict:
 
 def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:
     """The true keypoints (N, 3) in the phone frame, in the order of ``names`` (fruit: target/* first)."""
-    from .tasks import keypoints_world
-
-    kw = keypoints_world(scene.task, scene.layout)
-    order = _object_order(scene)
+    kw = scene.task.keypoints_world(scene.layout)
+    order = scene.task.object_order(scene.layout)
     pts = []
     for n in names:
         obj, pt = n.split("/", 1)
         pts.append(kw[f"{order.get(obj, obj)}/{pt}"])
     return se3.apply(se3.inv(T_world_cam), np.array(pts)[None])[0]
-
-
-def _object_order(scene) -> dict[str, str]:
-    """Output object name -> scene object (fruit: target -> the prompt's fruit, other<k> -> the rest)."""
-    from .tasks import FRUITS
-
-    if scene.task.name != "fruit":
-        return {}
-    order = [scene.layout.target] + [f for f in FRUITS if f != scene.layout.target]
-    return {"target": order[0], **{f"other{k}": o for k, o in enumerate(order[1:])}}
 
 
 def mono_depth_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path, prompt: str | None,

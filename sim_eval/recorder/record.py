@@ -1,6 +1,7 @@
 """Record simulated Aria demonstrations: ``egozero record --task bread --episodes N [--seed S]``.
 
-Each recording is content-addressed by (task, episode seed, parameters, simulator code fingerprint) under
+Each recording is content-addressed by (task, episode seed, parameters, the shared simulator's code and the
+task module's code: ``simulator_fingerprint``) under
 ``recordings/<task>/.store/<key>/`` and linked as ``recordings/<task>/ep<NNNN>``; a finished recording is
 never redone, and a recording is moved into place only once completely written.
 """
@@ -14,20 +15,23 @@ import shutil
 import time
 import uuid
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from geometry.camera import Camera, fisheye624
-from geometry.hands import OPENPOSE_BONES, openpose_to_aria, palm_centre
-from pipeline.hashing import code_fingerprint, hash_parts
+from geometry.hands import OPENPOSE_BONES, palm_centre
 from geometry.se3 import apply, inv, make_T
+from pipeline.hashing import code_fingerprint, hash_parts
+from sim_eval.tasks import get_task, task_module
+from sim_eval.tasks.base import Layout, Task, WorldState
 
 from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
 from .demo import Demonstrator, Head
-from .tasks import Layout, Task, door_T, get_task, keypoints_world, prompt
-from .world import bone_poses, build_record_xml, sample_scene
+from .scene import bone_poses, build_record_xml, sample_scene
+from .sensors import hand_model_output, mps_hand_tracking, slam_trajectory, visible
 
 # A fixed simulated device: the RGB camera relative to the left SLAM camera (device frame).
 T_DEVICE_RGB = make_T(Rotation.from_euler("xyz", [-4.0, 21.0, 3.0], degrees=True).as_matrix(), [-0.0045, -0.0116, -0.0046])
@@ -170,12 +174,7 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     offset = params.time_offset_ms * 1e-3
     # ---------------------------------------------------------------- SLAM trajectory (noisy)
     t_slam = np.arange(0.0, total + 1e-9, 1.0 / params.slam_hz)
-    T_wc = np.stack([head_T(t) for t in t_slam])
-    T_wd_true = T_wc @ inv(T_DEVICE_RGB)
-    noise_R = Rotation.from_rotvec(rng.normal(0, np.radians(params.slam_rot_sigma_deg) / np.sqrt(3), (len(t_slam), 3)))
-    T_wd = T_wd_true.copy()
-    T_wd[:, :3, :3] = noise_R.as_matrix() @ T_wd_true[:, :3, :3]
-    T_wd[:, :3, 3] += rng.normal(0, params.slam_pos_sigma_m / np.sqrt(3), (len(t_slam), 3))
+    T_wd_true, T_wd = slam_trajectory(rng, np.stack([head_T(t) for t in t_slam]), T_DEVICE_RGB, params)
     t_slam_us = np.round((t_dev0 + t_slam) * 1e6).astype(np.int64)
     out.mkdir(parents=True)
     write_trajectory(out / "mps/slam/closed_loop_trajectory.csv", t_slam_us, T_wd, utc_offset_ns)
@@ -184,47 +183,80 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
                              list(cam.params), T_DEVICE_RGB, offset, utc_offset_ns, cam.width)
     # ---------------------------------------------------------------- MPS hand tracking (noisy)
     t_hand = np.arange(0.0, total + 1e-9, 1.0 / params.hand_hz)
-    bias = {i: rng.normal(0, params.mps_bias_sigma_m, 3) for i in range(len(demos))}
-    conf, lm_dev, T_dw, pn, wn = [], [], [], [], []
-    sig_n = np.radians(params.mps_normal_sigma_deg) / np.sqrt(2)
-    for t in t_hand:
-        i, st, present = hand_state(t)
-        T_wc_t = head_T(t)
-        kp_cam = apply(inv(T_wc_t), st.kp_world[None])[0]
-        vis = present and _visible(cam, kp_cam)
-        T_dev_world = T_DEVICE_RGB @ inv(T_wc_t)
-        kp_dev = apply(T_dev_world, st.kp_world[None])[0]
-        e = bias[i] + rng.normal(0, params.mps_frame_sigma_m, 3)
-        lm = openpose_to_aria(kp_dev) + e + rng.normal(0, params.mps_frame_sigma_m / 2, (21, 3))
-        Tw = T_dev_world @ st.T_world_palm
-        Tw[:3, 3] += e
-        Tw[:3, :3] = Rotation.from_rotvec(rng.normal(0, sig_n, 3)).as_matrix() @ Tw[:3, :3]
-        z = Tw[:3, 2]
-        conf.append(float(rng.uniform(0.93, 0.99)) if vis else -1.0)
-        lm_dev.append(lm)
-        T_dw.append(Tw)
-        pn.append(Rotation.from_rotvec(rng.normal(0, sig_n, 3)).apply(z))
-        wn.append(Rotation.from_rotvec(rng.normal(0, sig_n, 3)).apply(z))
     write_hand_tracking(out / "mps/hand_tracking/hand_tracking_results.csv", np.round((t_dev0 + t_hand) * 1e6).astype(np.int64),
-                        np.array(conf), np.array(lm_dev), np.array(T_dw), np.array(pn), np.array(wn))
-    # ---------------------------------------------------------------- RGB frames, hand model, ground truth
+                        *mps_hand_tracking(rng, t_hand, hand_state, head_T, cam, T_DEVICE_RGB, len(demos), params))
+    # ---------------------------------------------------------------- RGB frames, then the hand model, ground truth
     n_frames = int(np.floor(total * params.fps)) + 1
     t_frames = np.arange(n_frames) / params.fps  # true exposure times (recording clock)
     writer = FrameWriter(out / "rgb", cam.width, cam.height, params.fps, params.jpeg_quality)
+    truth = render_frames(task, models, remap, t_frames, hand_state, head_T,
+                          lambda img, t: writer.write(img, int(round((t_dev0 + t - offset) * 1e9))))
+    writer.close()
+    kp_cam = [apply(inv(T), st.kp_world[None])[0] for T, st in zip(truth["T_world_cam"], truth["state"])]
+    vis = [present and visible(cam, k) for present, k in zip(truth["present"], kp_cam)]
+    hm_kp, hm_valid = hand_model_output(rng, kp_cam, vis, truth["demo"], len(demos), params)
+    (out / "hand_model").mkdir()
+    np.savez(out / "hand_model/keypoints.npz", keypoints_cam=hm_kp.astype(np.float32), valid=hm_valid,
+             capture_timestamp_ns=np.array(writer.stamps, np.int64), order="openpose",
+             model="simulated HaMeR-like (see README: simulated sensor errors)")
+    names = [o.name for o in task.objects]
+    joint_names = task.joint_names()
+    states = truth["state"]
+    # ground truth, per demonstration: keypoints at its start and success at its end
+    demos_gt = []
+    for i, dm in enumerate(demos):
+        fin = dm.demo.final_state()
+        ok, why = task.success(dm.layout, WorldState(fin.poses, fin.joints))
+        kw = task.keypoints_world(dm.layout)
+        demos_gt.append({"t_start_s": dm.t0, "t_end_s": dm.t1, "t_grasp_s": dm.t0 + dm.demo.t_grasp,
+                         "success": bool(ok), "success_reason": why, "prompt": task.prompt(dm.layout),
+                         "target": dm.layout.target, "table_height": dm.layout.table_height,
+                         "hand_scale": dm.demo.shape.scale, "standing": dm.head.standing,
+                         "head_translation_m": float(np.linalg.norm(dm.head.move)),
+                         "keypoints_world_t0": {k: list(map(float, v)) for k, v in kw.items()},
+                         "object_poses_t0": {k: v.tolist() for k, v in dm.layout.poses.items()}})
+    # what the operator knows at collection time (not ground truth): the task and each demo's instruction
+    (out / "metadata.json").write_text(json.dumps({
+        "task": task_name, "demos": [{"prompt": task.prompt(dm.layout), "t_start_s": t_dev0 + dm.t0,
+                                      "t_end_s": t_dev0 + dm.t1} for dm in demos]}, indent=1))
+    gt = out / "ground_truth"
+    gt.mkdir()
+    np.savez(gt / "frames.npz", T_world_cam=np.array(truth["T_world_cam"]), t_true_s=t_dev0 + t_frames,
+             hand_kp_world=np.array([st.kp_world if pr else np.full((21, 3), np.nan)
+                                     for st, pr in zip(states, truth["present"])]),
+             object_poses=np.array([np.stack([st.poses[n] for n in names]) for st in states]),
+             joint_angles=np.array([[st.joints[j] for j in joint_names] for st in states], float).reshape(len(states), len(joint_names)),
+             joint_names=np.array(joint_names, dtype=str),
+             demo_index=np.array([i if pr else -1 for i, pr in zip(truth["demo"], truth["present"])]),
+             hand_visible=np.array(vis), T_device_rgb=T_DEVICE_RGB, T_world_device_true=T_wd_true,
+             t_slam_s=t_dev0 + t_slam)
+    meta = {"task": task_name, "seed": int(seed), "params": dataclasses.asdict(params), "object_names": names,
+            "point_names": task.point_names(), "camera": cam.to_dict(), "t_device_start_s": t_dev0,
+            "time_offset_s": offset, "demos": demos_gt, "frames": n_frames}
+    (gt / "episode.json").write_text(json.dumps(meta, indent=1))
+    return {"frames": n_frames, "success": all(d["success"] for d in demos_gt), "demos": len(demos)}
+
+
+def render_frames(task: Task, models: list, remap: "FisheyeRemap", t_frames: np.ndarray, hand_state, head_T,
+                  emit) -> dict[str, list]:
+    """Render the head camera at each time of ``t_frames`` (the scene of the demonstration it falls in),
+    passing each fisheye image (H, W, 3) and its time to ``emit``. Returns per frame: the true camera pose,
+    the demonstrator's state, whether the hand is present, and the demonstration index."""
+    import mujoco
+
     renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
     mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
-    shape_err = {i: rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3)) for i in range(len(demos))}
-    gt_T, gt_kp, gt_poses, gt_door, gt_demo, hm_kp, hm_valid, hand_vis = [], [], [], [], [], [], [], []
-    names = [o.name for o in task.objects]
-    for k, t in enumerate(t_frames):
+    truth: dict[str, list] = {"T_world_cam": [], "state": [], "present": [], "demo": []}
+    for t in t_frames:
         i, st, present = hand_state(t)
         mc, r = mocaps[i], renderers[i]
         m, d = mc.model, mc.data
         T = head_T(t)
         for spec in task.objects:
             mc.set(spec.name, st.poses[spec.name])
-            if spec.door:
-                mc.set(f"{spec.name}_door", st.poses[spec.name] @ door_T(spec, st.door))
+            for part in spec.parts:
+                mc.set(f"{spec.name}_{part.name}",
+                       st.poses[spec.name] @ part.T_object_part(st.joints[f"{spec.name}/{part.name}"]))
         kp = st.kp_world if present else _hidden_hand(st.kp_world)
         mids, quats, halves = bone_poses(kp)
         for b in range(len(mids)):
@@ -243,67 +275,12 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
         r.update_scene(d, camera="rgb")
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-        img = remap(r.render())
-        writer.write(img, int(round((t_dev0 + t - offset) * 1e9)))
-        kp_cam = apply(inv(T), st.kp_world[None])[0]
-        vis = present and _visible(cam, kp_cam)
-        # HaMeR-like model output: good local shape, poor global placement
-        c = kp_cam.mean(0)
-        Rn = Rotation.from_rotvec(rng.normal(0, np.radians(params.hm_rot_sigma_deg) / np.sqrt(3), 3)).as_matrix()
-        tn = np.array([rng.normal(0, params.hm_lateral_sigma_m), rng.normal(0, params.hm_lateral_sigma_m),
-                       rng.normal(0, params.hm_depth_sigma_m)])
-        local = kp_cam - c + shape_err[i] + rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3))
-        hm_kp.append(local @ Rn.T + c + tn)
-        hm_valid.append(bool(vis and rng.random() >= params.hm_missing_fraction))
-        hand_vis.append(vis)
-        gt_T.append(T)
-        gt_kp.append(st.kp_world if present else np.full((21, 3), np.nan))
-        gt_poses.append(np.stack([st.poses[n] for n in names]))
-        gt_door.append(st.door)
-        gt_demo.append(i if present else -1)
-    writer.close()
+        emit(remap(r.render()), t)
+        for k, v in zip(truth, (T, st, present, i)):
+            truth[k].append(v)
     for r in renderers:
         r.close()
-    hm_kp = np.array(hm_kp)
-    hm_kp[~np.array(hm_valid)] = 0.0
-    (out / "hand_model").mkdir()
-    np.savez(out / "hand_model/keypoints.npz", keypoints_cam=hm_kp.astype(np.float32), valid=np.array(hm_valid),
-             capture_timestamp_ns=np.array(writer.stamps, np.int64), order="openpose",
-             model="simulated HaMeR-like (see README: simulated sensor errors)")
-    # ground truth, per demonstration: keypoints at its start and success at its end
-    demos_gt = []
-    for i, dm in enumerate(demos):
-        fin = dm.demo.final_state()
-        ok, why = task.success(task, dm.layout, fin.poses, fin.door)
-        kw = keypoints_world(task, dm.layout)
-        demos_gt.append({"t_start_s": dm.t0, "t_end_s": dm.t1, "t_grasp_s": dm.t0 + dm.demo.t_grasp,
-                         "success": bool(ok), "success_reason": why, "prompt": prompt(task, dm.layout),
-                         "target": dm.layout.target, "table_height": dm.layout.table_height,
-                         "hand_scale": dm.demo.shape.scale, "standing": dm.head.standing,
-                         "head_translation_m": float(np.linalg.norm(dm.head.move)),
-                         "keypoints_world_t0": {k: list(map(float, v)) for k, v in kw.items()},
-                         "object_poses_t0": {k: v.tolist() for k, v in dm.layout.poses.items()}})
-    # what the operator knows at collection time (not ground truth): the task and each demo's instruction
-    (out / "metadata.json").write_text(json.dumps({
-        "task": task_name, "demos": [{"prompt": prompt(task, dm.layout), "t_start_s": t_dev0 + dm.t0,
-                                      "t_end_s": t_dev0 + dm.t1} for dm in demos]}, indent=1))
-    gt = out / "ground_truth"
-    gt.mkdir()
-    np.savez(gt / "frames.npz", T_world_cam=np.array(gt_T), t_true_s=t_dev0 + t_frames, hand_kp_world=np.array(gt_kp),
-             object_poses=np.array(gt_poses), door_angle=np.array(gt_door), demo_index=np.array(gt_demo),
-             hand_visible=np.array(hand_vis), T_device_rgb=T_DEVICE_RGB, T_world_device_true=T_wd_true,
-             t_slam_s=t_dev0 + t_slam)
-    meta = {"task": task_name, "seed": int(seed), "params": dataclasses.asdict(params), "object_names": names,
-            "point_names": task.point_names(), "camera": cam.to_dict(), "t_device_start_s": t_dev0,
-            "time_offset_s": offset, "demos": demos_gt, "frames": n_frames}
-    (gt / "episode.json").write_text(json.dumps(meta, indent=1))
-    return {"frames": n_frames, "success": all(d["success"] for d in demos_gt), "demos": len(demos)}
-
-
-def _visible(cam: Camera, kp_cam: np.ndarray, half_fov_deg: float = 56.0) -> bool:
-    _, ok = cam.project(kp_cam)
-    theta = np.degrees(np.arctan2(np.hypot(kp_cam[:, 0], kp_cam[:, 1]), kp_cam[:, 2]))
-    return bool(np.mean(ok & (theta < half_fov_deg)) >= 0.5)
+    return truth
 
 
 # ------------------------------------------------------------------------------------ cached batch
@@ -311,8 +288,15 @@ def episode_seed(seed: int, task: str, index: int) -> int:
     return int(np.random.SeedSequence([seed, sum(map(ord, task)), index]).generate_state(1)[0])
 
 
+@lru_cache(maxsize=None)
+def simulator_fingerprint(task: str) -> str:
+    """The code a recording of ``task`` depends on: the shared simulator (this module and what it imports,
+    task modules excepted: the registry imports them by name) and the task's own module."""
+    return hash_parts(code_fingerprint(__name__), code_fingerprint(task_module(task)))
+
+
 def recording_key(task: str, ep_seed: int, params: RecordParams) -> str:
-    return hash_parts("record", task, ep_seed, params, code_fingerprint("sim_eval.record"))
+    return hash_parts("record", task, ep_seed, params, simulator_fingerprint(task))
 
 
 def _record_task(task: str, ep_seed: int, params: RecordParams, store: str, key: str) -> dict:

@@ -1,0 +1,151 @@
+"""What acts in an evaluation episode: each actor turns the start observation into one
+``(T_world_tcp, closed)`` command per control step.
+
+``PolicyActor`` (a trained point policy, its chunks temporally aggregated, the history filled with the start
+action), ``VisionActor`` (the image baseline), ``AffordanceActor`` (grasp + release, open loop) and
+``OracleActor`` (scripted, sees the true poses); ``sim_eval.robot.replay`` adds the label replays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from geometry import se3
+from sim_eval.tasks import get_task
+
+from .control import tcp_from_action
+from .perception import PhonePoints
+from .scene import RobotScene
+
+
+@dataclass
+class Observation:
+    rgb: np.ndarray  # (H, W, 3) phone frame at the start
+    depth: np.ndarray  # (H, W) metres
+    T_base_cam: np.ndarray  # (4, 4) the ArUco estimate
+    T_world_base: np.ndarray
+    points: PhonePoints | None  # the object points in the phone frame
+    start_action_cam: np.ndarray  # (7,) the start action (thumb, index, gripper) in the phone frame
+    T_world_tcp0: np.ndarray  # (4, 4) the robot's start
+    table_z_base: float = 0.0
+
+
+class _ScriptedActor:
+    """An actor that plays a precomputed list of (T_world_tcp, closed) commands, one per control step."""
+
+    cmds: list[tuple[np.ndarray, bool]]
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        cmd = self.cmds[min(self.i, len(self.cmds) - 1)]
+        self.i += 1
+        return cmd
+
+    def horizon(self) -> int:
+        return len(self.cmds)
+
+
+class OracleActor(_ScriptedActor):
+    name = "oracle"
+
+    def __init__(self, scene: RobotScene, control_hz: float):
+        from .oracle import interpolate, plan
+
+        self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), control_hz)
+        self.i = 0
+
+    def reset(self, obs: Observation) -> None:
+        self.i = 0
+
+
+class PolicyActor:
+    """A point policy, closed-loop: object points and actions in the phone frame."""
+
+    name = "policy"
+
+    def __init__(self, policy, task: str):
+        from policies.inference import Agent
+
+        self.agent = Agent(policy)
+        self.spec = get_task(task).grasp
+
+    def reset(self, obs: Observation) -> None:
+        self.obs = obs
+        R_world_cam = (obs.T_world_base @ obs.T_base_cam)[:3, :3]  # the base stands upright: gravity is -z world
+        self.agent.reset(obs.points.points_cam, obs.start_action_cam, R_world_cam.T @ np.array([0.0, 0.0, -1.0]))
+        self.R_prev, self.closed_prev = None, False
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        a = self.agent.step()
+        tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
+        T_base_tcp, closed = tcp_from_action(np.concatenate([tips[0], tips[1], a[6:7]]), self.spec, self.R_prev,
+                                             self.obs.table_z_base, self.closed_prev)
+        self.R_prev, self.closed_prev = T_base_tcp[:3, :3], closed
+        return self.obs.T_world_base @ T_base_tcp, closed
+
+
+class _ImageAct:
+    """An ImagePolicy behind the point policy's ``act`` (the Agent feeds it the prepared first frame)."""
+
+    def __init__(self, model):
+        self.model, self.cfg = model, model.cfg
+
+    def act(self, image: np.ndarray, history: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            return self.model(torch.as_tensor(np.asarray(image, np.float32)[None]), torch.as_tensor(np.asarray(history, np.float32))[None]
+                              )[0].numpy().astype(np.float64)
+
+
+class VisionActor(PolicyActor):
+    """The image baseline: the first phone frame in place of the object points; the rest as the policy."""
+
+    name = "vision"
+
+    def __init__(self, model, task: str):
+        from policies.inference import Agent
+
+        self.agent = Agent(_ImageAct(model))
+        self.spec = get_task(task).grasp
+        self.image_size = model.image
+
+    def reset(self, obs: Observation) -> None:
+        from policies.vision import prepare_image
+
+        self.obs = obs
+        self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
+        self.R_prev, self.closed_prev = None, False
+
+
+class AffordanceActor(_ScriptedActor):
+    """The affordance baseline: the predicted grasp and release (thumb + index tips, phone frame), executed
+    open loop: above the grasp, down, close, a straight path to the release, open."""
+
+    name = "affordance"
+
+    def __init__(self, model, task: str, control_hz: float):
+        self.model, self.spec, self.hz = model, get_task(task).grasp, control_hz
+
+    def reset(self, obs: Observation) -> None:
+        import torch
+
+        from .oracle import Waypoint, interpolate
+
+        with torch.no_grad():
+            gr = self.model(torch.as_tensor(obs.points.points_cam[None], dtype=torch.float32))[0].numpy()
+        T_base_tcp0 = se3.inv(obs.T_world_base) @ obs.T_world_tcp0
+        poses = []
+        R_prev = T_base_tcp0[:3, :3]
+        for tips in gr:
+            tb = se3.apply(obs.T_base_cam, tips.reshape(2, 3)[None].astype(float))[0]
+            T, _ = tcp_from_action(np.r_[tb[0], tb[1], 1.0], self.spec, R_prev, obs.table_z_base)
+            R_prev = T[:3, :3]
+            poses.append(obs.T_world_base @ T)
+        grasp, release = poses
+        pre = grasp.copy()
+        pre[:3, 3] -= 0.08 * grasp[:3, 2]  # back along the approach
+        wps = [Waypoint(pre, False, 1.5), Waypoint(grasp, False, 1.0), Waypoint(grasp, True, 0.6),
+               Waypoint(release, True, 2.5), Waypoint(release, False, 0.5)]
+        self.cmds = interpolate(obs.T_world_tcp0, False, wps, self.hz)
+        self.i = 0

@@ -1,0 +1,180 @@
+"""The robot scene of a task: the recording world's objects with real physics, the Franka at the table
+where the person stood, a static phone-like RGB-D camera and ArUco tags on the table for its calibration.
+
+World frame as in the recordings: the table top's centre at (0, 0, table_height), +z up, the robot at -x.
+The robot's base frame ``T_world_base`` sits on a pedestal at the table's height; every robot-frame pose
+(tags, camera calibration, IK targets) is expressed in it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from geometry import se3
+
+from sim_eval.tasks import get_task
+from sim_eval.tasks.base import Layout, Task, WorldState
+from sim_eval.world.mjcf import distractor_assets, distractor_geoms, geom_xml, pose_attr, task_assets, world_xml
+
+from .franka import FINGER_MAX, HOME, panda_actuators, panda_body
+from .phone import PhoneParams, marker_png, mujoco_camera_xml, tag_geom_xml
+# tags flat on the table, at (x, y) of the table (world) frame; their size is the black square's side. Their
+# poses in the robot frame are what a person measures once when setting up (here: exact).
+# They lie beyond every object's reach (the layouts keep objects within |y| < 0.36 m) and in the phone's view;
+# distractors keep off them.
+TAG_XY = {0: (-0.10, 0.41), 1: (0.38, 0.38), 2: (0.38, -0.38), 3: (-0.12, -0.41)}
+TAG_SIZE_M = 0.08
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What an evaluation condition sets about the scene (all in metres / radians, world frame)."""
+
+    # z above the table top; on the left of the robot: the robot starts at the right edge of the workspace and
+    # would stand between a camera on its right and the objects
+    phone_eye: tuple[float, float, float] = (-0.50, 0.34, 0.46)
+    phone_target: tuple[float, float, float] = (0.02, 0.0, 0.0)  # z above the table top
+    phone: PhoneParams = field(default_factory=PhoneParams)
+    light_diffuse: float = 0.65
+    light_dir: tuple[float, float, float] = (0.3, 0.2, -1.0)
+    n_distractors: int = 2
+
+
+def T_world_base(task: str, table_height: float) -> np.ndarray:
+    """The robot's base on its pedestal at the task's ``base_xy`` (beyond the table's near edge, x = -0.33)."""
+    x, y = get_task(task).base_xy
+    return se3.make_T(np.eye(3), [x, y, table_height])
+
+
+def T_world_phone(cfg: SceneConfig, table_height: float) -> np.ndarray:
+    eye = np.array(cfg.phone_eye) + [0, 0, table_height]
+    return se3.look_at(eye, np.array(cfg.phone_target) + [0, 0, table_height])
+
+
+def tag_poses_base(task: str, table_height: float) -> dict[int, np.ndarray]:
+    """id -> T_base_tag: flat on the table (the base frame's z = 0 is the table top)."""
+    T_base_world = se3.inv(T_world_base(task, table_height))
+    return {i: T_base_world @ se3.make_T(np.eye(3), [x, y, table_height + 0.0006]) for i, (x, y) in TAG_XY.items()}
+
+
+def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> tuple[str, dict[str, bytes]]:
+    """MJCF text of the robot scene and its assets (textures, tag images)."""
+    rng = np.random.default_rng(seed)
+    assets, tex_xml, materials = task_assets(task, seed)
+    h = layout.table_height
+    Twb = T_world_base(task.name, h)
+    bx, by = task.base_xy
+    tag_geoms = []
+    for i, T_bt in tag_poses_base(task.name, h).items():
+        a, g = tag_geom_xml(Twb @ T_bt, TAG_SIZE_M, name=f"aruco{i}")
+        tex_xml.append(a)
+        tag_geoms.append(g)
+        assets[f"aruco{i}.png"] = marker_png(i)
+    bodies = []
+    for o in task.objects:
+        T = layout.poses[o.name]
+        if o.movable:
+            # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
+            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" friction="1.0 0.01 0.002" '
+                                     'condim="6"') for i, g in enumerate(o.geoms))
+            bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}</body>')
+        else:
+            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials) for i, g in enumerate(o.geoms))
+            parts = ""
+            for part in o.parts:
+                pg = "".join(geom_xml(g, f"{o.name}_{part.name}_g{i}", materials, f'density="{part.density}"')
+                             for i, g in enumerate(part.geoms))
+                xyz = " ".join(str(v) for v in part.origin)
+                parts += (f'<body name="{o.name}_{part.name}" pos="{xyz}">'
+                          f'<joint name="{o.name}_{part.name}_hinge" type="hinge" axis="{" ".join(f"{v:g}" for v in part.axis)}" '
+                          f'range="{part.range[0]:g} {part.range[1]:g}" damping="{part.damping}" '
+                          f'frictionloss="{part.frictionloss}" armature="{part.armature}"/>{pg}</body>')
+            bodies.append(f'<body name="{o.name}" {pose_attr(T)}>{geoms}{parts}</body>')
+    occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
+    occupied += [(x, y, 0.06) for x, y in TAG_XY.values()]
+    for o in task.objects:  # what an object keeps clear (an oven's body, its door's sweep in front of it)
+        T = layout.poses[o.name]
+        for x, y, r in o.keep_clear:
+            c = T[:3, :3] @ np.array([x, y, 0.0]) + T[:3, 3]
+            occupied.append((c[0], c[1], r))
+    d_assets, d_xml = distractor_assets(seed, cfg.n_distractors)
+    assets.update(d_assets)
+    tex_xml += d_xml
+    bodies += distractor_geoms(rng, cfg.n_distractors, h, occupied, (-0.25, 0.35), 0.04, None)
+    ld = np.asarray(cfg.light_dir, float)
+    phone = mujoco_camera_xml(T_world_phone(cfg, h), cfg.phone)
+    w, hh = cfg.phone.width, cfg.phone.height
+    pedestal = f'<geom name="pedestal" type="box" size="0.12 0.12 {h / 2:.4f}" pos="{bx} {by} {h / 2:.4f}" rgba=".3 .3 .32 1"/>'
+    xml = world_xml(f"{task.name}_robot", h, tex_xml, tag_geoms + bodies + [panda_body(pos=(bx, by, h)), phone],
+                    ld / np.linalg.norm(ld), cfg.light_diffuse, (max(w, 640), max(hh, 480)), collide=True,
+                    option='<option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
+                    visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators())
+    return xml, assets
+
+
+@dataclass
+class RobotScene:
+    """A compiled robot scene: model, data, and the indices the controller needs."""
+
+    task: Task
+    layout: Layout
+    cfg: SceneConfig
+    model: object
+    data: object
+    T_world_base: np.ndarray
+    T_world_phone: np.ndarray  # the truth (the evaluator uses the ArUco estimate)
+    seed: int = 0
+
+    @classmethod
+    def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
+        import mujoco
+
+        xml, assets = build_robot_xml(task, layout, cfg, seed)
+        model = mujoco.MjModel.from_xml_string(xml, assets=assets)
+        data = mujoco.MjData(model)
+        s = cls(task, layout, cfg, model, data, T_world_base(task.name, layout.table_height),
+                T_world_phone(cfg, layout.table_height), seed)
+        s.qadr = np.array([model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
+        s.dadr = np.array([model.jnt_dofadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
+        s.fadr = np.array([model.jnt_qposadr[model.joint(f"{k}_finger_joint").id] for k in ("left", "right")])
+        s.arm_act = np.array([model.actuator(f"act{i}").id for i in range(1, 8)])
+        s.finger_act = np.array([model.actuator(f"act_{k}_finger").id for k in ("left", "right")])
+        s.reset(np.array(HOME))
+        return s
+
+    def reset(self, q_arm: np.ndarray) -> None:
+        import mujoco
+
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.qadr] = q_arm
+        self.data.qpos[self.fadr] = FINGER_MAX
+        self.data.ctrl[self.arm_act] = q_arm
+        self.data.ctrl[self.finger_act] = FINGER_MAX
+        mujoco.mj_forward(self.model, self.data)
+
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """name -> T_world_object of every task object, now."""
+        out = {}
+        for o in self.task.objects:
+            b = self.data.body(o.name)
+            out[o.name] = se3.make_T(b.xmat.reshape(3, 3).copy(), b.xpos.copy())
+        return out
+
+    def joint_angles(self) -> dict[str, float]:
+        """``object/part`` -> hinge angle (rad) of every jointed part, now."""
+        out = {}
+        for name in self.task.joint_names():
+            j = self.model.joint(name.replace("/", "_") + "_hinge")
+            out[name] = float(self.data.qpos[self.model.jnt_qposadr[j.id]])
+        return out
+
+    def world_state(self) -> WorldState:
+        return WorldState(self.object_poses(), self.joint_angles())
+
+    def success(self) -> tuple[bool, str]:
+        return self.task.success(self.layout, self.world_state())
+
+    def T_world_tcp(self) -> np.ndarray:
+        s = self.data.site("tcp")
+        return se3.make_T(s.xmat.reshape(3, 3).copy(), s.xpos.copy())

@@ -11,13 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_eval.tasks import DEFAULT_TASK
+
 REPO = Path(__file__).resolve().parent.parent
 
 
-def run(out: Path, task: str = "bread", episodes: int = 3) -> dict:
+def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
     from policies.trainer import parse_sets, train
-    from sim_eval.evaluate import ActorSpec
-    from sim_eval.rollout import EvalParams, OracleActor, run_episode
+    from sim_eval.robot.evaluate import ActorSpec
+    from sim_eval.robot.actors import OracleActor
+    from sim_eval.robot.rollout import EvalParams, run_episode
 
     out.mkdir(parents=True, exist_ok=True)
     labels = REPO / "datasets" / task / "labels.json"

@@ -27,15 +27,17 @@ VARIANTS = {"release head + camera frame": ["policy.head=mlp", "policy.orient=ca
                                                                             "train.closing_sign=object"]}
 
 
-def run(out: Path, tasks: tuple[str, ...] = ("bread", "oven", "fruit"), episodes: int = 15) -> dict:
+def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> dict:
     from policies.closed_loop import grasp_errors
     from policies.data import load_store, split_by_source
     from policies.inference import Policy
     from policies.trainer import parse_sets, train
-    from sim_eval.evaluate import ActorSpec, evaluate, params_from_sets
+    from sim_eval.robot.evaluate import ActorSpec, evaluate, params_from_sets
+
+    from sim_eval.tasks import task_names
 
     res: dict = {}
-    for task in tasks:
+    for task in tasks or task_names():
         store = REPO / "datasets" / task / "dataset.zarr"
         if not store.exists():
             print(f"policy {task}: no store (make dataset TASK={task}); skipped")

@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim_eval.tasks import DEFAULT_TASK
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -26,13 +28,13 @@ def run(out: Path, episodes: int = 100) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     (out / "datasets").mkdir(parents=True)
     shutil.copytree(REPO / "datasets/bread", out / "datasets/bread")
-    wall = _run("record", "--task", "bread", "--episodes", str(episodes), "--root", str(out), "--workers", "2")
+    wall = _run("record", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--root", str(out), "--workers", "2")
     s = json.loads((out / "recordings/bread/record_summary.json").read_text())["summary"]
     print(f"recorded {episodes} bread demos (512x512, 15 fps): {s['frames_recorded']} frames in {wall:.1f} s "
           f"= {s['frames_recorded'] / wall:.1f} frames/s on 2 workers (target: 100 demos <= 600 s)")
-    t1 = _run("dataset", "--task", "bread", "--root", str(out), "--no-record", "--workers", "1", "--quiet", "--only", "ingest")
+    t1 = _run("dataset", "--task", DEFAULT_TASK, "--root", str(out), "--no-record", "--workers", "1", "--quiet", "--only", "ingest")
     shutil.rmtree(out / "cache")
-    t2 = _run("dataset", "--task", "bread", "--root", str(out), "--no-record", "--workers", "2", "--quiet", "--only", "ingest")
+    t2 = _run("dataset", "--task", DEFAULT_TASK, "--root", str(out), "--no-record", "--workers", "2", "--quiet", "--only", "ingest")
     print(f"ingest of {episodes} episodes: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x")
     return {"episodes": episodes, "frames": s["frames_recorded"], "record_wall_s": round(wall, 1),
             "record_fps": round(s["frames_recorded"] / wall, 1), "ingest_1w_s": round(t1, 1),

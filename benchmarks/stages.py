@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_eval.tasks import DEFAULT_TASK
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -36,7 +38,7 @@ def triangulation(points: int = 200, views: int = 50, outliers: float = 0.3, sig
     import pycolmap
 
     from geometry import se3
-    from sim_eval.record import RecordParams, rgb_camera
+    from sim_eval.recorder.record import RecordParams, rgb_camera
     from stages.triangulate import TriangulateParams, _rigid, triangulate_linear, triangulate_track
 
     cam = rgb_camera(RecordParams(width=1408))  # Aria's full resolution, f = 610 px
@@ -107,23 +109,23 @@ def _cli(root: Path, *args: str) -> float:
 
 
 def dag_throughput(out: Path, episodes: int) -> dict:
-    rec = REPO / "recordings" / "bread"  # `make dataset TASK=bread` made them; else bench_out/record's
+    rec = REPO / "recordings" / DEFAULT_TASK  # `make dataset` made them; else bench_out/record's
     if len(list(rec.glob("ep*"))) < episodes:
-        rec = REPO / "bench_out" / "record" / "recordings" / "bread"
+        rec = REPO / "bench_out" / "record" / "recordings" / DEFAULT_TASK
     shutil.rmtree(out, ignore_errors=True)
     shutil.copytree(REPO / "datasets/bread", out / "datasets/bread", ignore=shutil.ignore_patterns("dataset.zarr", "runs", "report"))
     if len(list(rec.glob("ep*"))) >= episodes:
         (out / "recordings").mkdir(parents=True)
-        os.symlink(rec, out / "recordings" / "bread")
+        os.symlink(rec, out / "recordings" / DEFAULT_TASK)
     else:
-        _cli(out, "record", "--task", "bread", "--episodes", str(episodes))
-    _cli(out, "dataset", "--task", "bread", "--episodes", str(episodes), "--no-record", "--quiet", "--only", "ingest")
+        _cli(out, "record", "--task", DEFAULT_TASK, "--episodes", str(episodes))
+    _cli(out, "dataset", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--no-record", "--quiet", "--only", "ingest")
     rows = {}
     for w in (1, 2):  # ingest cached: the processing stages only
         for st in ("hand_fusion", "actions", "correspondence", "tracking", "epipolar_filter", "triangulate", "episode",
                    "outliers", "augment", "quality"):
             shutil.rmtree(out / "cache" / st, ignore_errors=True)
-        rows[w] = _cli(out, "dataset", "--task", "bread", "--episodes", str(episodes), "--no-record", "--quiet",
+        rows[w] = _cli(out, "dataset", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--no-record", "--quiet",
                        "--workers", str(w))
     print(f"whole DAG after ingest on {episodes} bread episodes: 1 worker {rows[1]:.1f} s "
           f"({episodes / rows[1]:.2f} episodes/s), 2 workers {rows[2]:.1f} s ({episodes / rows[2]:.2f} episodes/s): "

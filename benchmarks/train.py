@@ -10,10 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sim_eval.tasks import DEFAULT_TASK
+
 REPO = Path(__file__).resolve().parent.parent
 
 
-def run(out: Path, task: str = "bread") -> dict:
+def run(out: Path, task: str = DEFAULT_TASK) -> dict:
     from policies.model import PolicyConfig
     from policies.trainer import TrainConfig, train
 

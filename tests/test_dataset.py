@@ -12,7 +12,7 @@ import pytest
 from pipeline.cli import main as cli_main
 from pipeline.runner import manifests
 from pipeline.store import read_store
-from sim_eval.record import RecordParams, record
+from sim_eval.recorder.record import RecordParams, record
 
 REPO = Path(__file__).resolve().parents[1]
 N = 4

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from geometry import se3
-from sim_eval.control import GRASPS, GraspSpec, tcp_from_action
+from sim_eval.robot.control import tcp_from_action
+from sim_eval.tasks import get_task
+from sim_eval.tasks.base import GraspSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,8 +30,8 @@ def test_tcp_is_the_fingertip_midpoint_and_closes_along_thumb_to_index():
     T2, _ = tcp_from_action(np.r_[index, thumb, -1.0], GraspSpec("down"), R_prev=T[:3, :3])
     assert se3.rot_angle_deg(T2[:3, :3].T @ T[:3, :3]) < 1e-6
     # never below the table
-    T3, _ = tcp_from_action(np.r_[thumb - [0, 0, 0.2], index - [0, 0, 0.2], -1.0], GRASPS["bread"])
-    assert np.isclose(T3[2, 3], GRASPS["bread"].min_height_m)
+    T3, _ = tcp_from_action(np.r_[thumb - [0, 0, 0.2], index - [0, 0, 0.2], -1.0], get_task("bread").grasp)
+    assert np.isclose(T3[2, 3], get_task("bread").grasp.min_height_m)
 
 
 def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
@@ -42,7 +44,7 @@ def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
 
 
 def test_wilson_interval_known_values():
-    from sim_eval.evaluate import wilson
+    from sim_eval.robot.evaluate import wilson
 
     lo, hi = wilson(11, 15)
     assert abs(lo - 0.4805) < 1e-3 and abs(hi - 0.8910) < 1e-3
@@ -52,7 +54,8 @@ def test_wilson_interval_known_values():
 
 
 def test_scripted_oracle_succeeds_in_physics():
-    from sim_eval.rollout import EvalParams, OracleActor, run_episode
+    from sim_eval.robot.actors import OracleActor
+    from sim_eval.robot.rollout import EvalParams, run_episode
 
     p = EvalParams(video_episodes=0)
     r = run_episode("bread", 0, p, lambda s: OracleActor(s, p.control.control_hz), ROOT / "datasets/bread/labels.json")
@@ -82,8 +85,8 @@ def _bread_store(path: Path, n_src: int = 6, T: int = 25) -> None:
 def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
     from policies.model import PolicyConfig
     from policies.trainer import TrainConfig, train
-    from sim_eval.evaluate import ActorSpec, evaluate
-    from sim_eval.rollout import EvalParams
+    from sim_eval.robot.evaluate import ActorSpec, evaluate
+    from sim_eval.robot.rollout import EvalParams
 
     store = tmp_path / "datasets/bread/dataset.zarr"
     _bread_store(store)
@@ -110,7 +113,7 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
 
 
 def test_eval_sets_reach_nested_parameters():
-    from sim_eval.evaluate import params_from_sets
+    from sim_eval.robot.evaluate import params_from_sets
 
     p = params_from_sets(["eval.episodes=3", "scene.light_diffuse=0.4", "phone.fovy_deg=60", "control.control_hz=20",
                           "scene.phone_eye=[-0.4, -0.3, 0.5]"])
@@ -124,8 +127,8 @@ def test_demonstrator_pinch_turn_matches_the_hand_model():
     """The scripted human turns its hand by PINCH_AXIS_YAW so its pinch axis lies across the object; the
     constant must be the simulated hand's own obliquity (else the robot's closing axis, the thumb -> index
     direction, would cross the slice at an angle)."""
-    from sim_eval.control import hand_pinch_yaw_offset_deg
-    from sim_eval.tasks import PINCH_AXIS_YAW
+    from sim_eval.robot.control import hand_pinch_yaw_offset_deg
+    from sim_eval.tasks.base import PINCH_AXIS_YAW
 
     assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0
 
@@ -135,7 +138,7 @@ def test_the_gripper_label_closes_where_the_human_grasps(task_name):
     """The scripted hand arrives open and closes on the object with its grip centred: the label's first closed
     frame has the tips' midpoint within 1 cm of the grasp point (a label closing in mid-air, or a pinch
     sliding sideways as the hand shuts, makes a robot that copies the label close beside the object)."""
-    from sim_eval.replay import scripted_tips
+    from sim_eval.recorder.demo import scripted_tips
     from sim_eval.tasks import get_task
 
     task = get_task(task_name)
@@ -152,8 +155,8 @@ def test_the_gripper_label_closes_where_the_human_grasps(task_name):
 def test_the_robot_copying_the_true_human_fingertips_succeeds():
     """Retargeting check with perfect labels: the true fingertips of a scripted bread demonstration, through
     the same TCP mapping and blocking gripper as the policy, move the slice onto the plate in physics."""
-    from sim_eval.replay import ReplayActor, human_tip_actions
-    from sim_eval.rollout import EvalParams, make_scene, run_episode
+    from sim_eval.robot.replay import ReplayActor, human_tip_actions
+    from sim_eval.robot.rollout import EvalParams, make_scene, run_episode
 
     p = EvalParams(video_episodes=0)
     layout = make_scene("bread", 0, p).layout

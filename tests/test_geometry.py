@@ -4,7 +4,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from geometry import se3
 from geometry.camera import fisheye624, pinhole
-from sim_eval.record import RecordParams, rgb_camera
+from sim_eval.recorder.record import RecordParams, rgb_camera
 
 
 def _points(n=2000, seed=0):

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 from geometry import se3
-from sim_eval.franka import HOME, JOINT_LIMITS, dh_forward, panda_xml
-from sim_eval.ik import PandaIK
-from sim_eval.phone import PhoneParams, calibrate, marker_png, mujoco_camera_xml, tag_geom_xml
+from sim_eval.robot.franka import HOME, JOINT_LIMITS, dh_forward, panda_xml
+from sim_eval.robot.ik import PandaIK
+from sim_eval.robot.phone import PhoneParams, calibrate, marker_png, mujoco_camera_xml, tag_geom_xml
 
 
 def _random_q(rng):
@@ -79,7 +79,7 @@ def test_the_oven_door_opens_freely_in_every_evaluation_scene():
     only its own oven, in 20 evaluation scenes."""
     import mujoco
 
-    from sim_eval.rollout import EvalParams, make_scene
+    from sim_eval.robot.rollout import EvalParams, make_scene
 
     for i in range(20):
         s = make_scene("oven", i, EvalParams())
@@ -102,10 +102,10 @@ def test_calibration_holds_in_every_evaluation_scene():
 
     import mujoco
 
-    from sim_eval.control import Controller
-    from sim_eval.perception import render_phone
-    from sim_eval.rollout import EvalParams, make_scene, start_pose
-    from sim_eval.robot_scene import TAG_SIZE_M, tag_poses_base
+    from sim_eval.robot.control import Controller
+    from sim_eval.robot.perception import render_phone
+    from sim_eval.robot.rollout import EvalParams, make_scene, start_pose
+    from sim_eval.robot.scene import TAG_SIZE_M, tag_poses_base
 
     p = EvalParams()
     for task in ("bread", "oven", "fruit"):

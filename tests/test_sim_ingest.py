@@ -14,7 +14,7 @@ from pipeline.cli import main as cli_main
 from geometry.hands import openpose_to_aria
 from geometry.se3 import apply, inv, rot_angle_deg
 from pipeline.stage import EpisodeSource, Inputs
-from sim_eval.record import RecordParams, record, record_episode
+from sim_eval.recorder.record import RecordParams, record, record_episode
 from stages.aria_reader import RecordingError
 from stages.ingest import IngestParams, discover, ingest
 from pipeline.sources import DigestMemo

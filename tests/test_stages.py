@@ -10,12 +10,13 @@ from scipy.spatial.transform import Rotation
 
 from geometry import se3
 from geometry.camera import pinhole
-from sim_eval.hand import HandShape, keypoints_palm
-from sim_eval.record import RecordParams, rgb_camera
+from sim_eval.world.hand import HandShape, keypoints_palm
+from sim_eval.recorder.record import RecordParams, rgb_camera
 from stages.actions import ActionParams, gripper_from_distance, moving_majority
 from stages.augment import AugmentParams, augment_episode
-from stages.correspondence import (CorrespondenceParams, Labels, _plausible, apply_homography, local_area_scale, map_labels,
-                                   refine_points)
+from stages.correspondence import CorrespondenceParams, map_labels, refine_points
+from stages.labels import Labels
+from stages.matching import _plausible, apply_homography, local_area_scale
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
 from geometry.rigid import kabsch
@@ -23,7 +24,7 @@ from stages.hand_fusion import fuse_keypoints, mps_offset, palm_frame
 from stages.outliers import mad_reject
 from stages.shapes import ShapeParams, complete, object_shapes
 from stages.shapes import kabsch as kabsch_rt
-from stages.tracking import TrackingParams, lucas_kanade
+from stages.tracking import LucasKanadeParams, lucas_kanade
 from stages.triangulate import TriangulateParams, triangulate_linear, triangulate_track
 
 REPO = Path(__file__).resolve().parents[1]
@@ -407,7 +408,7 @@ def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
     occ = np.zeros((F, 512, 512), np.uint8)
     p0 = np.round(uv0[0] + shifts[5]).astype(int)
     occ[5, p0[1] - 6:p0[1] + 7, p0[0] - 6:p0[0] + 7] = 255  # point 0 hidden in frame 5
-    uv, vis = lucas_kanade(frames, uv0, occ, TrackingParams())
+    uv, vis = lucas_kanade(frames, uv0, occ, LucasKanadeParams())
     assert not vis[0, 5] and vis[0, 6]  # occluded, then picked up again
     truth = uv0[:, None] + shifts[None]
     err = np.linalg.norm(uv - truth, axis=-1)[vis]

@@ -1,8 +1,11 @@
 """The simulated tasks' layouts: what each randomises, and what stays observable."""
 import numpy as np
 
-from sim_eval.tasks import BOWL_YAW_RANGE, _place, _yaw_of, get_task
-from sim_eval.textures import texture
+from sim_eval.tasks import get_task
+from sim_eval.tasks.base import place_apart as _place
+from sim_eval.tasks.base import yaw_of as _yaw_of
+from sim_eval.tasks.fruit import BOWL_YAW_RANGE
+from sim_eval.world.textures import texture
 
 
 def test_fruit_bowl_yaw_stays_within_half_its_wall_period_and_the_rest_of_the_layout_is_drawn_as_before():
@@ -26,7 +29,7 @@ def test_fruit_bowl_yaw_stays_within_half_its_wall_period_and_the_rest_of_the_la
 
 
 def test_the_bowls_twelve_walls_each_look_different():
-    walls = [texture(f"bowl_wall{k}", seed=0, size=64).astype(float) for k in range(12)]
+    walls = [texture(f"bowl_wall{k}", seed=0, looks=get_task("fruit").looks, size=64).astype(float) for k in range(12)]
     for i in range(12):
         for j in range(i + 1, 12):
             assert np.abs(walls[i] - walls[j]).mean() > 10.0, (i, j)

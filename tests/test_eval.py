@@ -119,7 +119,7 @@ def test_eval_sets_reach_nested_parameters():
                           "scene.phone_eye=[-0.4, -0.3, 0.5]"])
     assert (p.episodes, p.scene.light_diffuse, p.scene.phone.fovy_deg, p.control.control_hz) == (3, 0.4, 60, 20)
     assert p.scene.phone_eye == (-0.4, -0.3, 0.5)
-    with pytest.raises(ValueError, match="no field"):
+    with pytest.raises(ValueError, match="has no parameter .nope."):
         params_from_sets(["scene.nope=1"])
 
 

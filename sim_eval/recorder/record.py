@@ -61,6 +61,7 @@ class RecordParams:
     hm_lateral_sigma_m: float = 0.02
     hm_rot_sigma_deg: float = 10.0
     hm_missing_fraction: float = 0.05
+    hm_correlation_s: float = 0.0  # the hand model's per-frame errors: 0 independent, else AR(1) with this time constant
 
 
 def rgb_camera(p: RecordParams) -> Camera:
@@ -194,7 +195,7 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     writer.close()
     kp_cam = [apply(inv(T), st.kp_world[None])[0] for T, st in zip(truth["T_world_cam"], truth["state"])]
     vis = [present and visible(cam, k) for present, k in zip(truth["present"], kp_cam)]
-    hm_kp, hm_valid = hand_model_output(rng, kp_cam, vis, truth["demo"], len(demos), params)
+    hm_kp, hm_valid = hand_model_output(rng, kp_cam, vis, truth["demo"], len(demos), params, 1.0 / params.fps)
     (out / "hand_model").mkdir()
     np.savez(out / "hand_model/keypoints.npz", keypoints_cam=hm_kp.astype(np.float32), valid=hm_valid,
              capture_timestamp_ns=np.array(writer.stamps, np.int64), order="openpose",

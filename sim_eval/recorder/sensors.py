@@ -62,19 +62,29 @@ def mps_hand_tracking(rng: np.random.Generator, t_hand: np.ndarray, hand_state, 
 
 
 def hand_model_output(rng: np.random.Generator, kp_cam: list[np.ndarray], vis: list[bool], demo: list[int],
-                      n_demos: int, params) -> tuple[np.ndarray, np.ndarray]:
-    """A HaMeR-like model's output per frame from the true keypoints (21, 3) in the RGB camera frame: good
-    local shape (a per-demonstration error plus per-frame noise, hm_shape_sigma_m), poor global placement
-    (depth hm_depth_sigma_m, lateral hm_lateral_sigma_m, rotation hm_rot_sigma_deg), frames missing at
-    hm_missing_fraction. Returns keypoints (F, 21, 3) (0 where invalid) and validity (F,)."""
+                      n_demos: int, params, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A HaMeR-like model's output per frame (``dt`` s apart) from the true keypoints (21, 3) in the RGB
+    camera frame: good local shape (a per-demonstration error plus per-frame noise, hm_shape_sigma_m), poor
+    global placement (depth hm_depth_sigma_m, lateral hm_lateral_sigma_m, rotation hm_rot_sigma_deg), frames
+    missing at hm_missing_fraction. The per-frame errors are independent, or with ``hm_correlation_s`` > 0 an
+    AR(1) process of that time constant (same marginal spread). Returns keypoints (F, 21, 3) (0 where
+    invalid) and validity (F,)."""
     shape_err = {i: rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3)) for i in range(n_demos)}
+    a = float(np.exp(-dt / params.hm_correlation_s)) if params.hm_correlation_s > 0 else 0.0
+    prev = None
     out, valid = [], []
     for k, v, i in zip(kp_cam, vis, demo):
         c = k.mean(0)
-        Rn = Rotation.from_rotvec(rng.normal(0, np.radians(params.hm_rot_sigma_deg) / np.sqrt(3), 3)).as_matrix()
+        w_rot = rng.normal(0, np.radians(params.hm_rot_sigma_deg) / np.sqrt(3), 3)
         tn = np.array([rng.normal(0, params.hm_lateral_sigma_m), rng.normal(0, params.hm_lateral_sigma_m),
                        rng.normal(0, params.hm_depth_sigma_m)])
-        local = k - c + shape_err[i] + rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3))
+        w_local = rng.normal(0, params.hm_shape_sigma_m / np.sqrt(6), (21, 3))
+        if a > 0:  # correlated over frames: e_t = a e_(t-1) + sqrt(1 - a^2) w_t
+            if prev is not None:
+                w_rot, tn, w_local = (a * p + np.sqrt(1 - a * a) * w for p, w in zip(prev, (w_rot, tn, w_local)))
+            prev = (w_rot, tn, w_local)
+        Rn = Rotation.from_rotvec(w_rot).as_matrix()
+        local = k - c + shape_err[i] + w_local
         out.append(local @ Rn.T + c + tn)
         valid.append(bool(v and rng.random() >= params.hm_missing_fraction))
     kp = np.array(out)

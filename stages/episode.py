@@ -1,6 +1,6 @@
 """``episode``: the training sequence of one demonstration.
 
-Trimmed to the demonstration (first to last frame with a valid hand; invalid frames inside are left out),
+The hand's tips corrected by MPS's constant placement error (``mps_prior``); trimmed to the demonstration (first to last frame with a valid hand; invalid frames inside are left out),
 stationary points removed (an action point closer than ``stationary_m`` to the last kept one, by the
 thumb-index midpoint, with an unchanged gripper), optionally subsampled (``subsample`` = 2 for long tasks).
 
@@ -40,10 +40,22 @@ def select_frames(actions: np.ndarray, valid: np.ndarray, p: EpisodeParams) -> n
     return kept[:: max(p.subsample, 1)]
 
 
-@stage("episode", upstream=("actions", "shapes"), params=EpisodeParams)
+def corrected_tips(actions: np.ndarray, T_world_cam: np.ndarray, correction_cam: np.ndarray) -> np.ndarray:
+    """actions (T, 7) with MPS's constant placement error removed from the thumb and index tips: the
+    correction (3,), constant in the moving camera's frame, rotated into the first camera frame per frame."""
+    R_cam0_cam = np.einsum("ji,tjk->tik", T_world_cam[0, :3, :3], T_world_cam[:, :3, :3])  # (T, 3, 3)
+    shift = R_cam0_cam @ np.asarray(correction_cam, float)
+    out = actions.copy()
+    out[:, :3] += shift
+    out[:, 3:6] += shift
+    return out
+
+
+@stage("episode", upstream=("ingest", "actions", "shapes", "mps_prior"), params=EpisodeParams)
 def episode(inputs, params: EpisodeParams) -> Output:
     act, tri = inputs["actions"], inputs["shapes"]
     actions, valid = act["actions"], act["valid"].astype(bool)
+    actions = corrected_tips(actions, inputs["ingest"]["T_world_cam"], inputs["mps_prior"]["correction_cam_m"])
     keep = select_frames(actions, valid, params)
     if len(keep) < params.min_actions:
         return Output(drop=f"{len(keep)} action points after trimming, need >= {params.min_actions}")

@@ -12,22 +12,23 @@ over the 21 shared points: wrist, finger joints, tips, palm centre). That uses e
 rotation is far less noisy than one built from three of them. ``source="mps_landmarks"`` skips the model
 and uses MPS's own landmarks (reordered to OpenPose; the thumb CMC, which Aria lacks, is interpolated).
 
-MPS's placement carries an error that is constant over a demonstration (the simulated recordings: N(0, 8 mm)
-per axis, README "Simulated sensor errors"), which no per-frame fusion removes and which sets a floor of
-about 1.3 cm under the action labels. The hand model's placement is poor in each frame (centimetres
-laterally, several centimetres in depth) but has no such constant part, so over the ~100 frames of a
-demonstration the mean offset between the model's hand and MPS's hand measures MPS's constant error.
-``mps_offset`` estimates it as a Gaussian posterior: the model-minus-MPS offsets (failures beyond 3.5 sigma
-left out), their scatter as the per-frame covariance, an effective sample count that shrinks with their
-lag-1 autocorrelation (a model whose errors persist over frames earns less trust), and a zero-mean prior of
-``mps_bias_sigma_m`` per axis on MPS's error. ``mps_bias_sigma_m = 0`` is the paper (MPS's placement as
-it is). Not in the paper.
+MPS's placement carries an error that is constant over a demonstration, which no per-frame fusion removes
+and which sets a floor of about 1.3 cm under the action labels. The hand model's placement is poor in each
+frame (centimetres laterally, several centimetres in depth) but has no such constant part, so over the ~100
+frames of a demonstration the mean offset between the model's hand and MPS's hand measures MPS's constant
+error. ``offset_statistics`` gives that mean and its covariance: the model-minus-MPS offsets (failures
+beyond 3.5 sigma left out), their scatter as the per-frame covariance, an effective sample count that
+shrinks with their lag-1 autocorrelation (a model whose errors persist over frames earns less trust). This
+stage places the hand with MPS as it is and outputs those statistics; the fan-in stage ``mps_prior``
+learns the spread of MPS's error from all demonstrations and shrinks each one's estimate by it (the
+``episode`` stage applies the correction). Not in the paper.
 
 Short gaps of either source (up to ``max_gap_s``) are filled on SE(3) (palm pose slerp, hand-local shape
 linear); longer gaps stay invalid.
 
 Outputs: kp_cam0 (T, 21, 3) OpenPose order, first camera frame, metres · valid (T,) bool ·
-T_cam0_palm (T, 4, 4) · filled (T,) bool (frame filled by interpolation).
+T_cam0_palm (T, 4, 4) · filled (T,) bool (frame filled by interpolation) · mps_offset_mean (3,) and
+mps_offset_cov (3, 3): the model-minus-MPS offset in the camera frame and its covariance.
 """
 from __future__ import annotations
 
@@ -47,8 +48,6 @@ SOURCES = ("fused", "mps_landmarks")
 class HandFusionParams:
     source: str = "fused"  # fused | mps_landmarks
     max_gap_s: float = 0.2  # gaps up to this long are interpolated on SE(3)
-    # prior std per axis of MPS's constant placement error; 0 = the paper (no correction). Not in the paper.
-    mps_bias_sigma_m: float = 0.008
     outlier_k: float = 3.5  # a frame whose offset lies further (Mahalanobis) is a model failure, left out
 
 
@@ -86,20 +85,21 @@ def fuse_keypoints(kp_cam: np.ndarray, T_cam_palm: np.ndarray, T_world_cam: np.n
 
 
 
-def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5,
-               iterations: int = 5) -> tuple[np.ndarray, float]:
-    """MPS's constant placement error, from per-frame offsets ``offsets`` (N, 3) = model - MPS (any fixed
-    frame, metres, time order). Returns (the correction (3,) to add to MPS's placement, the effective
-    number of frames). The posterior mean of b under offsets_t = b + n_t, n_t ~ N(0, C) and
-    mean(n) ~ N(0, C / N_eff), with C the scatter of the frames within ``outlier_k`` (Mahalanobis; the
-    others are the model's failures, left out), and b ~ N(0, prior_sigma_m^2 I). N_eff = n_in (1 - rho) /
-    (1 + rho), rho the mean lag-1 autocorrelation over the three axes of the kept frames' residuals
-    (clipped to [0, 0.99])."""
+def offset_statistics(offsets: np.ndarray, outlier_k: float = 3.5, iterations: int = 5
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    """MPS's constant placement error as measured by per-frame offsets ``offsets`` (N, 3) = model - MPS (any
+    fixed frame, metres, time order): (the mean offset (3,), the covariance (3, 3) of that mean, the
+    effective number of frames). Under offsets_t = b + n_t, n_t ~ N(0, C): C is the scatter of the frames
+    within ``outlier_k`` (Mahalanobis; the others are the model's failures, left out) and the mean's
+    covariance C / N_eff with N_eff = n_in (1 - rho) / (1 + rho), rho the mean lag-1 autocorrelation over
+    the three axes of the residuals of consecutive kept frames (clipped to [0, 0.99], then corrected for its
+    small-sample bias). Fewer than 4 frames: (0, diag(inf), 0)."""
     d = np.asarray(offsets, float)
     if d.ndim != 2 or d.shape[1] != 3:
-        raise ValueError(f"mps_offset expects (N, 3) offsets, got {d.shape}")
-    if prior_sigma_m <= 0 or len(d) < 4:
-        return np.zeros(3), 0.0
+        raise ValueError(f"offset_statistics expects (N, 3) offsets, got {d.shape}")
+    none = (np.zeros(3), np.diag(np.full(3, np.inf)), 0.0)
+    if len(d) < 4:
+        return none
     mu = np.median(d, 0)
     C = np.diag((1.4826 * np.median(np.abs(d - mu), 0)) ** 2 + 1e-10)  # a robust start
     w = np.ones(len(d))
@@ -107,17 +107,29 @@ def mps_offset(offsets: np.ndarray, prior_sigma_m: float, outlier_k: float = 3.5
         r = d - mu
         w = (np.sqrt(np.einsum("ni,ij,nj->n", r, np.linalg.inv(C), r)) < outlier_k).astype(float)
         if w.sum() < 4:
-            return np.zeros(3), 0.0
+            return none
         mu = (w[:, None] * d).sum(0) / w.sum()
         r = d - mu
         C = (w[:, None] * r).T @ r / w.sum() + 1e-10 * np.eye(3)
-    r = w[:, None] * (d - mu)  # failures out, so that a few do not decide the autocorrelation
-    lag1 = np.mean([np.corrcoef(r[:-1, i], r[1:, i])[0, 1] for i in range(3)])
+    r = d - mu
+    pair = (w[:-1] > 0) & (w[1:] > 0)  # consecutive kept frames: a failure neither decides nor breaks the correlation
+    lag1 = np.mean([np.corrcoef(r[:-1][pair, i], r[1:][pair, i])[0, 1] for i in range(3)]) if pair.sum() > 3 else 0.0
+    # the lag-1 estimate is biased low over a short series (Marriott and Pope 1954: by about (1 + 4 rho) / n)
     rho = float(np.clip(np.nan_to_num(lag1), 0.0, 0.99))
+    rho = min(0.99, rho + (1 + 4 * rho) / max(int(pair.sum()), 1))
     n_eff = float(w.sum() * (1 - rho) / (1 + rho))
-    P = n_eff * np.linalg.inv(C)
-    b = np.linalg.solve(P + np.eye(3) / prior_sigma_m ** 2, P @ mu)
-    return b, n_eff
+    return mu, C / max(n_eff, 1e-9), n_eff
+
+
+def shrink(mu: np.ndarray, cov_mean: np.ndarray, prior_sigma_m: np.ndarray) -> np.ndarray:
+    """The posterior mean (3,) of b given a measured mean ``mu`` (3,) with covariance ``cov_mean`` (3, 3)
+    and a zero-mean prior b ~ N(0, diag(prior_sigma_m^2)); an axis with no prior spread is not corrected."""
+    sig = np.broadcast_to(np.asarray(prior_sigma_m, float), (3,))
+    if not np.all(np.isfinite(cov_mean)) or not np.any(sig > 0):
+        return np.zeros(3)
+    P = np.linalg.inv(cov_mean)
+    prior = np.diag(np.where(sig > 0, 1.0 / np.maximum(sig, 1e-12) ** 2, 1e18))
+    return np.linalg.solve(P + prior, P @ mu)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -168,11 +180,10 @@ def hand_fusion(inputs, params: HandFusionParams) -> Output:
         valid &= ing["hand_valid"].astype(bool)
     if valid.sum() < 2:
         raise ValueError(f"episode {inputs.episode_id}: the hand is valid in {int(valid.sum())} frames, need >= 2")
-    correction, n_eff = np.zeros(3), 0.0
+    mu, cov, n_eff = np.zeros(3), np.diag(np.full(3, np.inf)), 0.0
     if params.source == "fused":
-        offsets = openpose_to_aria(kp_model[valid]).mean(1) - lm_cam[valid].mean(1)
-        correction, n_eff = mps_offset(offsets, params.mps_bias_sigma_m, params.outlier_k)
-        lm_cam = lm_cam + correction
+        mu, cov, n_eff = offset_statistics(openpose_to_aria(kp_model[valid]).mean(1) - lm_cam[valid].mean(1),
+                                           params.outlier_k)
     kp_cam = np.where(valid[:, None, None], hand_in_cam(kp_model, lm_cam, params.source), 0.0)
     safe = np.where(valid[:, None, None], kp_cam, kp_cam[np.argmax(valid)])  # finite maths on invalid frames
     T_cam_palm = palm_frame(safe)
@@ -182,8 +193,8 @@ def hand_fusion(inputs, params: HandFusionParams) -> Output:
     T_cam0_palm = se3.inv(T_world_cam[0])[None] @ T_world_palm
     kp_cam0 = se3.apply(T_cam0_palm, local)
     kp_cam0[~valid] = np.nan
-    return Output(arrays={"kp_cam0": kp_cam0, "valid": valid, "T_cam0_palm": T_cam0_palm, "filled": filled},
+    return Output(arrays={"kp_cam0": kp_cam0, "valid": valid, "T_cam0_palm": T_cam0_palm, "filled": filled,
+                          "mps_offset_mean": mu, "mps_offset_cov": cov},
                   attrs={"source": params.source, "valid_frames": int(valid.sum()), "filled_frames": int(filled.sum()),
-                         "mps_correction_cam_m": [float(c) for c in correction], "mps_correction_n_eff": n_eff,
-                         "frames": int(len(valid))})
+                         "mps_offset_n_eff": n_eff, "frames": int(len(valid))})
 

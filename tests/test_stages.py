@@ -20,7 +20,7 @@ from stages.matching import _plausible, apply_homography, local_area_scale
 from stages.epipolar_filter import EpipolarParams, filter_track
 from stages.episode import EpisodeParams, select_frames
 from geometry.rigid import kabsch
-from stages.hand_fusion import fuse_keypoints, mps_offset, palm_frame
+from stages.hand_fusion import fuse_keypoints, offset_statistics, palm_frame, shrink
 from stages.outliers import mad_reject
 from stages.shapes import ShapeParams, complete, object_shapes
 from stages.shapes import kabsch as kabsch_rt
@@ -74,32 +74,56 @@ def test_kabsch_recovers_a_rigid_transform():
     assert np.allclose(kabsch(P, se3.apply(G, P)), G, atol=1e-10)
 
 
-def test_mps_offset_recovers_a_constant_placement_error_from_noisy_model_offsets():
-    """offsets_t = model - MPS = -bias + lateral 2 cm / depth 8 cm noise (the hand model's), 100 frames."""
+def _model_offsets(rng, bias, frames=100, tau_frames=0.0):
+    """offsets_t = model - MPS = -bias + the hand model's per-frame error (lateral 2 cm, depth 8 cm; AR(1) with
+    time constant ``tau_frames`` frames when > 0) with 5 % gross failures."""
+    w = rng.normal(0, 1, (frames, 3)) * [0.02, 0.02, 0.08]
+    if tau_frames > 0:
+        a = np.exp(-1.0 / tau_frames)
+        for t in range(1, frames):
+            w[t] = a * w[t - 1] + np.sqrt(1 - a * a) * w[t]
+    w[rng.random(frames) < 0.05] += rng.normal(0, 0.5, 3)
+    return w - bias
+
+
+def test_offset_statistics_measure_a_constant_placement_error_and_its_uncertainty():
     rng = np.random.default_rng(3)
-    errs, priors = [], []
+    z = []
     for _ in range(200):
         bias = rng.normal(0, 0.008, 3)
-        n = rng.normal(0, 1, (100, 3)) * [0.02, 0.02, 0.08]
-        n[rng.random(100) < 0.05] += rng.normal(0, 0.5, 3)  # gross failures of the model
-        correction, n_eff = mps_offset(n - bias, prior_sigma_m=0.008)
+        mu, cov, n_eff = offset_statistics(_model_offsets(rng, bias))
         assert 60 < n_eff <= 100  # the failures (5 %) are left out
-        errs.append(np.linalg.norm(correction + bias))
-        priors.append(np.linalg.norm(bias))
-    # the posterior halves the error or better: lateral axes to ~2 mm, depth to ~6 mm
-    assert np.median(errs) < 0.5 * np.median(priors)
-    assert np.all(mps_offset(rng.normal(size=(50, 3)), prior_sigma_m=0.0)[0] == 0.0)  # the paper: none
+        z.append((mu + bias) / np.sqrt(np.diag(cov)))
+    z = np.array(z)
+    assert np.all(np.abs(z.mean(0)) < 0.25) and np.all(np.abs(z.std(0) - 1.0) < 0.2)  # unbiased, honest spread
+    assert np.all(shrink(np.ones(3), np.eye(3), 0.0) == 0.0)  # no prior spread: no correction
 
 
-def test_mps_offset_trusts_persistent_model_errors_less():
-    """A random walk (errors that persist over frames) has few effective samples: the correction shrinks."""
+def test_offset_statistics_trust_persistent_model_errors_less():
+    """A random walk (errors that persist over frames) has few effective samples: a wider covariance."""
     rng = np.random.default_rng(4)
     white = rng.normal(0, 0.02, (200, 3))
     walk = np.cumsum(rng.normal(0, 0.004, (200, 3)), 0)
-    _, n_white = mps_offset(white + 0.01, 0.008)
-    c_walk, n_walk = mps_offset(walk - walk.mean(0) + 0.01, 0.008)
-    assert n_white > 150 and n_walk < 10
-    assert np.linalg.norm(c_walk) < np.linalg.norm(mps_offset(white + 0.01, 0.008)[0])
+    _, c_white, n_white = offset_statistics(white + 0.01)
+    _, c_walk, n_walk = offset_statistics(walk - walk.mean(0) + 0.01)
+    assert n_walk < 0.2 * n_white
+    assert np.trace(c_walk) > np.trace(c_white)
+
+
+@pytest.mark.parametrize("bias_sigma, tau_frames", [(0.004, 0.0), (0.015, 0.0), (0.008, 7.5)])
+def test_the_learnt_prior_keeps_labels_no_worse_under_other_error_models(bias_sigma, tau_frames):
+    """MPS bias 4 mm or 15 mm, or hand-model errors correlated over half a second (7.5 frames at 15 fps): the
+    prior is learnt from the demonstrations, and the corrected placement is no worse than MPS's own."""
+    from stages.mps_prior import prior_spread
+
+    rng = np.random.default_rng(int(1000 * bias_sigma + tau_frames))
+    biases = rng.normal(0, bias_sigma, (60, 3))
+    stats = [offset_statistics(_model_offsets(rng, b, tau_frames=tau_frames)) for b in biases]
+    sigma = prior_spread(np.stack([m for m, _, _ in stats]), np.stack([c for _, c, _ in stats]))
+    after = np.array([shrink(m, c, sigma) + b for (m, c, _), b in zip(stats, biases)])  # residual MPS error
+    rms_before, rms_after = np.sqrt((biases ** 2).sum(1).mean()), np.sqrt((after ** 2).sum(1).mean())
+    assert rms_after <= rms_before, (rms_before, rms_after, sigma)
+    assert np.all(sigma < 3 * bias_sigma)  # the learnt spread is of the right order, not a fixed number
 
 
 def _oven_like(rng, n_demos=20, noise=0.003):

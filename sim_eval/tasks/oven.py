@@ -31,9 +31,10 @@ DOOR = JointPart(
     keypoints={"handle_l": (-0.043, -0.14, 0.175), "handle_r": (-0.043, 0.06, 0.175),
                "door_tl": (-0.016, -0.155, 0.08), "door_tr": (-0.016, 0.075, 0.08), "handle_c": (-0.043, -0.04, 0.175)},
     sites={"handle": (-0.035, -0.04, 0.175)},  # the bar's axis, where a hand or a gripper holds it
-    density=400.0, damping=0.3,
-    frictionloss=0.12,  # N m: holds the door until it is ~20 deg open; then it falls open
-    armature=0.002,
+    # a spring-balanced toaster-oven door stays where it is left: the hinge's friction (0.6 N m) exceeds the
+    # door's largest gravity torque (0.38 kg, its centre 10 cm from the hinge: 0.37 N m, flat), over its whole
+    # range, and it is damped (tested: released at 15, 30 and 45 deg it stays within 3 deg)
+    density=400.0, damping=0.3, frictionloss=0.6, armature=0.002,
 )
 OVEN = ObjectSpec(
     "oven", "a toaster oven",
@@ -134,9 +135,9 @@ class Oven(Task):
         h0 = handle(0.0)
         wps = [Waypoint(se3.make_T(R, h0 - 0.10 * a), False, 1.5), Waypoint(se3.make_T(R, h0 + 0.010 * a), False, 1.0),
                Waypoint(se3.make_T(R, h0 + 0.010 * a), True, 0.6)]
-        for ang in np.radians([10, 20, 30, 40]):
+        for ang in np.radians([10, 20, 30, 40, 50, 60, 70]):  # the door stays where it is left: pull it open
             wps.append(Waypoint(se3.make_T(R, handle(ang) + 0.010 * a), True, 0.5))
-        p = handle(np.radians(40)) + 0.010 * a
+        p = handle(np.radians(70)) + 0.010 * a
         wps += [Waypoint(se3.make_T(R, p), False, 0.5), Waypoint(se3.make_T(R, p - 0.08 * a + [0, 0, 0.05]), False, 0.8)]
         return wps
 

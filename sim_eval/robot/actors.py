@@ -45,6 +45,24 @@ class _ScriptedActor:
         return len(self.cmds)
 
 
+class NoopActor:
+    """A control that must fail: the robot stays where it starts, the gripper open."""
+
+    name = "noop"
+
+    def __init__(self, scene: RobotScene, control_hz: float):
+        self.horizon_steps = scene.task.horizon_steps
+
+    def reset(self, obs: Observation) -> None:
+        self.T = obs.T_world_tcp0
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        return self.T, False
+
+    def horizon(self) -> int:
+        return self.horizon_steps
+
+
 class OracleActor(_ScriptedActor):
     name = "oracle"
 

@@ -29,7 +29,8 @@ from .rollout import EvalParams
 @dataclass(frozen=True)
 class ActorSpec:
     """What acts: ``policy`` (a trained run folder), ``affordance`` / ``vision`` (baselines), ``oracle``
-    (scripted, sees the true poses) or ``replay`` (a demonstration's own labels)."""
+    (scripted, sees the true poses), ``replay`` (a demonstration's own labels), ``human`` (a scripted
+    demonstration's true fingertips) or ``noop`` (the robot stays at its start: a control that must fail)."""
 
     kind: str = "policy"
     run_dir: str = ""
@@ -51,6 +52,10 @@ class ActorSpec:
 
         if self.kind == "oracle":
             return lambda scene, p: OracleActor(scene, p.control.control_hz)
+        if self.kind == "noop":
+            from .actors import NoopActor
+
+            return lambda scene, p: NoopActor(scene, p.control.control_hz)
         if self.kind == "policy":
             import torch
 
@@ -144,7 +149,10 @@ def _episode(task: str, index: int, p: EvalParams, actor: ActorSpec, labels_file
 
 def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: str = "local",
              workers: int | None = None, progress: bool = True, out_dir: Path | None = None) -> dict:
-    """Run (or reuse) ``p.episodes`` episodes; write the report; return it."""
+    """Run (or reuse) the split's episodes; write the report; return it."""
+    from .rollout import episodes_of
+
+    n_episodes = episodes_of(p)
     from tqdm import tqdm
 
     from pipeline.executors import LazyExecutor
@@ -160,7 +168,7 @@ def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: 
     results = {}
     try:
         todo = []
-        for i in range(p.episodes):
+        for i in range(n_episodes):
             f = out / "episodes" / f"ep{i:03d}.json"
             want_video = i < p.video_episodes
             if f.exists():
@@ -177,7 +185,7 @@ def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: 
             results[r["episode"]] = r
     finally:
         ex.close()
-    eps = [results[i] for i in range(p.episodes)]
+    eps = [results[i] for i in range(n_episodes)]
     report = summarise(task, actor, p, eps, key, time.perf_counter() - t0, len(todo))
     (out / "report.json").write_text(json.dumps(report, indent=1))
     (out / "report.md").write_text(markdown(report))
@@ -196,7 +204,7 @@ def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: 
     fails = Counter(_reason_class(e["reason"]) for e in eps if not e["success"])
     per = [e for e in eps if "point_error_mm_median" in e]
     sps = [e["control_steps_per_s"] for e in per if e.get("control_steps_per_s")]
-    return {"task": task, "actor": actor.kind, "checkpoint": actor.run_dir or None, "key": key,
+    return {"task": task, "actor": actor.kind, "split": p.split, "checkpoint": actor.run_dir or None, "key": key,
             "successes": k, "episodes": n, "success_rate": k / max(n, 1), "wilson95": [lo, hi],
             "failure_reasons": dict(fails.most_common()),
             "failure_phases": dict(Counter(e.get("phase", "unknown") for e in eps if not e["success"]).most_common()),
@@ -219,9 +227,10 @@ def _reason_class(reason: str) -> str:
 
 def markdown(r: dict) -> str:
     lo, hi = r["wilson95"]
-    lines = [f"# Evaluation: {r['task']} ({r['actor']})", "",
-             "| task | actor | successes | rate | Wilson 95 % |", "|---|---|---|---|---|",
-             f"| {r['task']} | {r['actor']} | {r['successes']}/{r['episodes']} | {100 * r['success_rate']:.0f} % | "
+    lines = [f"# Evaluation: {r['task']} ({r['actor']}, {r.get('split', 'test')} split)", "",
+             "| task | actor | split | successes | rate | Wilson 95 % |", "|---|---|---|---|---|---|",
+             f"| {r['task']} | {r['actor']} | {r.get('split', 'test')} | {r['successes']}/{r['episodes']} | "
+             f"{100 * r['success_rate']:.0f} % | "
              f"{100 * lo:.0f}-{100 * hi:.0f} % |", ""]
     if r.get("failure_phases"):
         lines += ["Where the failures stopped:", ""] + [f"- {k}: {v}" for k, v in r["failure_phases"].items()] + [""]
@@ -308,12 +317,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     p = params_from_sets(args.sets)
     if args.episodes is not None:
         p = dataclasses.replace(p, episodes=args.episodes)
+    if args.split is not None:
+        p = dataclasses.replace(p, split=args.split)
     if args.actor == "oracle":
         actor = ActorSpec("oracle")
     elif args.actor == "replay":
         actor = ActorSpec("replay", str(root / "datasets" / args.task / "dataset.zarr"))
-    elif args.actor == "human":
-        actor = ActorSpec("human")
+    elif args.actor in ("human", "noop"):
+        actor = ActorSpec(args.actor)
     else:
         actor = ActorSpec("policy", str(resolve_policy(root, args.task, args.checkpoint, args.train_sets,
                                                        not args.quiet)))
@@ -327,11 +338,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy (or the scripted oracle) on the simulated Franka")
     p.add_argument("--task", required=True)
-    p.add_argument("--episodes", type=int, default=None, help="default 15")
+    p.add_argument("--episodes", type=int, default=None, help="default: the split's (dev 15, test 30)")
+    p.add_argument("--split", choices=("dev", "test"), default=None,
+                   help="evaluation scenes: dev (study and tune on it) or test (report it; the default)")
     p.add_argument("--checkpoint", default=None, help="a run folder of `egozero train` (default: the task's run)")
-    p.add_argument("--actor", default="policy", choices=("policy", "oracle", "replay", "human"),
+    p.add_argument("--actor", default="policy", choices=("policy", "oracle", "replay", "human", "noop"),
                    help="replay: the store's demonstrations' own action labels, each in its own scene; human: the "
-                        "true fingertips of a scripted demonstration on the evaluation scene (retargeting check)")
+                        "true fingertips of a scripted demonstration on the evaluation scene (retargeting check); noop: the "
+                        "robot stays at its start (a control that must fail)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")
     p.add_argument("--train-set", dest="train_sets", action="append", default=[], metavar="train.X=V | policy.X=V")
     p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")

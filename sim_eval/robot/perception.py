@@ -18,7 +18,8 @@ from geometry.camera import Camera
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
                  ) -> tuple[np.ndarray, np.ndarray | None]:
-    """RGB (H, W, 3) uint8 and z-depth (H, W) metres of the phone camera now."""
+    """RGB (H, W, 3) uint8 and z-depth (H, W) metres of the phone camera now, as rendered (exact); the
+    phone's measurement of them is ``phone.sensor_images``."""
     import mujoco
 
     p = scene.cfg.phone
@@ -45,7 +46,7 @@ class PhonePoints:
 
 def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
     """The nearest valid depth (N,) around each pixel (the minimum in a (2 win + 1)^2 window: a point on an
-    object's edge takes the object, not the table behind it)."""
+    object's edge takes the object, not the table behind it); NaN where the window holds no reading."""
     H, W = depth.shape
     out = np.full(len(uv), np.nan)
     for k, (u, v) in enumerate(np.asarray(uv)):
@@ -53,8 +54,8 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
             continue
         x, y = int(round(u)), int(round(v))
         patch = depth[max(0, y - win):min(H, y + win + 1), max(0, x - win):min(W, x + win + 1)]
-        if patch.size:
-            out[k] = float(patch.min())
+        if patch.size and np.isfinite(patch).any():
+            out[k] = float(np.nanmin(patch))
     return out
 
 

@@ -13,6 +13,7 @@ and the failure phases.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,12 +30,15 @@ from .perception import PhonePoints, complete_points, correspondence_points, pri
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
-EVAL_DOMAIN = 0xE7A1  # evaluation seeds are drawn from their own SeedSequence domain
+# evaluation seeds are drawn from their own SeedSequence domains, one per split, disjoint from the recordings'
+SPLIT_DOMAINS = {"dev": 0xE7A1, "test": 0x7E57}
+SPLIT_EPISODES = {"dev": 15, "test": 30}
 
 
 @dataclass(frozen=True)
 class EvalParams:
-    episodes: int = 15
+    split: str = "test"  # dev: study and tune on it; test: report it (a disjoint seed domain), never tune on it
+    episodes: int = 0  # 0: the split's default (SPLIT_EPISODES)
     seed: int = 0
     horizon_steps: int = 0  # 0: the task's default (Task.horizon_steps)
     settle_s: float = 1.0
@@ -48,19 +52,43 @@ class EvalParams:
     control: ControlParams = field(default_factory=ControlParams)
 
 
-def eval_rng(seed: int, task: str, index: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([EVAL_DOMAIN, seed, sum(map(ord, task)), index]))
+def episodes_of(p: EvalParams) -> int:
+    if p.split not in SPLIT_DOMAINS:
+        raise ValueError(f"eval.split must be one of {sorted(SPLIT_DOMAINS)}, got {p.split!r}")
+    return p.episodes or SPLIT_EPISODES[p.split]
 
 
-def make_scene(task_name: str, index: int, p: EvalParams) -> RobotScene:
+def eval_rng(split: str, seed: int, task: str, index: int) -> np.random.Generator:
+    if split not in SPLIT_DOMAINS:
+        raise ValueError(f"eval.split must be one of {sorted(SPLIT_DOMAINS)}, got {split!r}")
+    return np.random.default_rng(np.random.SeedSequence([SPLIT_DOMAINS[split], seed, sum(map(ord, task)), index]))
+
+
+def vary_scene(cfg: SceneConfig, rng: np.random.Generator) -> SceneConfig:
+    """This scene's conditions, drawn as the recordings' are: lighting, 2-4 distractors, and the phone's pose
+    jittered (``phone_jitter_m`` per axis on its eye and on the point it looks at: a few cm, a few deg)."""
+    if not cfg.vary:
+        return cfg
+    d = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), -1.0])
+    j = rng.normal(0, cfg.phone_jitter_m, (2, 3))
+    return dataclasses.replace(cfg, light_dir=tuple(d / np.linalg.norm(d)), light_diffuse=float(rng.uniform(0.45, 0.85)),
+                               n_distractors=int(rng.integers(2, 5)), phone_eye=tuple(np.add(cfg.phone_eye, j[0])),
+                               phone_target=tuple(np.add(cfg.phone_target, j[1])))
+
+
+def make_scene(task_name: str, index: int, p: EvalParams, layout=None) -> RobotScene:
+    """The evaluation scene ``index`` of ``p.split`` (``layout``: these object poses instead of the seed's)."""
     task = get_task(task_name)
-    rng = eval_rng(p.seed, task_name, index)
+    rng = eval_rng(p.split, p.seed, task_name, index)
     h = p.table_height or float(rng.choice(task.table_heights))
-    layout = task.sample_layout(rng, h)
-    if any(p.object_shift):
-        for T in layout.poses.values():
-            T[:2, 3] += p.object_shift
-    return RobotScene.build(task, layout, p.scene, int(rng.integers(1 << 30)))
+    drawn = task.sample_layout(rng, h)
+    if layout is None:
+        layout = drawn
+        if any(p.object_shift):
+            for T in layout.poses.values():
+                T[:2, 3] += p.object_shift
+    seed = int(rng.integers(1 << 30))
+    return RobotScene.build(task, layout, vary_scene(p.scene, rng), seed)
 
 
 def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
@@ -84,8 +112,10 @@ def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:
 
 
 def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: Path) -> Observation:
-    rgb, depth = render_phone(scene)
-    cam = p.scene.phone.camera()
+    from .phone import sensor_images
+
+    rgb, depth = sensor_images(*render_phone(scene), scene.cfg.phone, np.random.default_rng([scene.seed, 0xD47]))
+    cam = scene.cfg.phone.camera()
     T_base_cam = calibrate(rgb, cam, tag_poses_base(scene.task.name, scene.layout.table_height), TAG_SIZE_M)
     T_world_cam = scene.T_world_base @ T_base_cam
     tips_cam = se3.apply(se3.inv(T_world_cam), np.stack([a_world[:3], a_world[3:6]])[None])[0]
@@ -122,10 +152,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     import mujoco
 
     t0 = time.perf_counter()
-    if layout is None:
-        scene = make_scene(task_name, index, p)
-    else:
-        scene = RobotScene.build(get_task(task_name), layout, p.scene, int(eval_rng(p.seed, task_name, index).integers(1 << 30)))
+    scene = make_scene(task_name, index, p, layout)
     ctrl = Controller(scene, p.control)
     a_world = start_pose(scene, ctrl)
     for _ in range(int(0.3 / scene.model.opt.timestep)):
@@ -182,8 +209,15 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             frames.append(renderer.render().copy())
     for _ in range(int(p.settle_s / scene.model.opt.timestep)):
         mujoco.mj_step(scene.model, scene.data)
-    ok, reason = scene.success()
-    phase = "success" if ok else scene.task.failure_phase(ever_closed, rise, joint_max)
+    ok, reason = scene.success(gripper_closed=ctrl.closed)
+    if ok:
+        phase = "success"
+    elif ctrl.closed:
+        phase = "held, never released"
+    elif scene.robot_contacts():
+        phase = "released, the robot still touches it"
+    else:
+        phase = scene.task.failure_phase(ever_closed, rise, joint_max)
     if renderer is not None:
         renderer.update_scene(scene.data, camera="phone")
         frames.append(renderer.render().copy())
@@ -199,7 +233,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "point_error_mm_median": float(np.nanmedian(point_err)),
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "points_replaced": obs.points.groups.get("shapes", {}).get("replaced", []),
-            "table_height": scene.layout.table_height, "target": scene.layout.target,
+            "table_height": scene.layout.table_height, "target": scene.layout.target, "split": p.split,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,
             "gripper_closed_path": closed_path, "object_path": object_path or None, "first_grasp": first_grasp}
 

@@ -39,6 +39,10 @@ class SceneConfig:
     light_diffuse: float = 0.65
     light_dir: tuple[float, float, float] = (0.3, 0.2, -1.0)
     n_distractors: int = 2
+    # per scene, drawn as the recordings' are (sim_eval.robot.rollout.vary_scene): lighting, 2-4 distractors,
+    # the phone's eye and target jittered by this much per axis; False: the fixed values above
+    vary: bool = True
+    phone_jitter_m: float = 0.03
 
 
 def T_world_base(task: str, table_height: float) -> np.ndarray:
@@ -89,7 +93,9 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                 parts += (f'<body name="{o.name}_{part.name}" pos="{xyz}">'
                           f'<joint name="{o.name}_{part.name}_hinge" type="hinge" axis="{" ".join(f"{v:g}" for v in part.axis)}" '
                           f'range="{part.range[0]:g} {part.range[1]:g}" damping="{part.damping}" '
-                          f'frictionloss="{part.frictionloss}" armature="{part.armature}"/>{pg}</body>')
+                          f'frictionloss="{part.frictionloss}" armature="{part.armature}" stiffness="{part.stiffness}" '
+                          f'springref="{part.springref}" solreffriction="{part.solreffriction[0]} {part.solreffriction[1]}"/>'
+                          f'{pg}</body>')
             bodies.append(f'<body name="{o.name}" {pose_attr(T)}>{geoms}{parts}</body>')
     occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
     occupied += [(x, y, 0.06) for x, y in TAG_XY.values()]
@@ -172,7 +178,31 @@ class RobotScene:
     def world_state(self) -> WorldState:
         return WorldState(self.object_poses(), self.joint_angles())
 
-    def success(self) -> tuple[bool, str]:
+    def robot_contacts(self) -> list[str]:
+        """The task bodies (objects and their parts) the robot touches now."""
+        m, d = self.model, self.data
+        if not hasattr(self, "_robot_bodies"):
+            root = m.body("panda_base").id
+            chain = lambda b: b if b in (0, root) else chain(int(m.body_parentid[b]))  # noqa: E731
+            self._robot_bodies = {b for b in range(m.nbody) if chain(b) == root}
+            names = {o.name for o in self.task.objects} | {f"{o.name}_{p.name}" for o in self.task.objects for p in o.parts}
+            self._task_bodies = {m.body(n).id: n for n in names}
+        out = set()
+        for c in d.contact[:d.ncon]:
+            b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            for a, b in ((b1, b2), (b2, b1)):
+                if a in self._robot_bodies and b in self._task_bodies:
+                    out.add(self._task_bodies[b])
+        return sorted(out)
+
+    def success(self, gripper_closed: bool = False) -> tuple[bool, str]:
+        """The whole task done: the gripper open, the robot touching no task object, and the task's predicate
+        (read after the scene has settled)."""
+        if gripper_closed:
+            return False, "the gripper is still closed at the end"
+        touched = self.robot_contacts()
+        if touched:
+            return False, f"the robot still touches {', '.join(touched)} at the end"
         return self.task.success(self.layout, self.world_state())
 
     def T_world_tcp(self) -> np.ndarray:

@@ -43,7 +43,8 @@ class JointPart:
 
     Part frame: origin on the hinge line at ``origin`` (object frame); at angle 0 its axes are the object's;
     the part turns by the angle about ``axis``. Physics (the robot scene): ``damping``, ``frictionloss``,
-    ``armature`` of the hinge, ``density`` of its geoms."""
+    ``armature``, a spring (``stiffness``, ``springref``) and the friction's stiffness (``solreffriction``) of
+    the hinge, ``density`` of its geoms."""
 
     name: str
     geoms: tuple[Geom, ...]
@@ -56,6 +57,9 @@ class JointPart:
     damping: float = 0.3
     frictionloss: float = 0.12
     armature: float = 0.002
+    stiffness: float = 0.0  # a spring about the hinge (N m / rad) towards ``springref`` (rad)
+    springref: float = 0.0
+    solreffriction: tuple[float, float] = (0.02, 1.0)  # the friction constraint's time constant and damping ratio
 
     def T_object_part(self, angle: float) -> np.ndarray:
         return make_T(axis_rotation(self.axis, angle), self.origin)

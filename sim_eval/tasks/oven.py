@@ -31,10 +31,13 @@ DOOR = JointPart(
     keypoints={"handle_l": (-0.043, -0.14, 0.175), "handle_r": (-0.043, 0.06, 0.175),
                "door_tl": (-0.016, -0.155, 0.08), "door_tr": (-0.016, 0.075, 0.08), "handle_c": (-0.043, -0.04, 0.175)},
     sites={"handle": (-0.035, -0.04, 0.175)},  # the bar's axis, where a hand or a gripper holds it
-    # a spring-balanced toaster-oven door stays where it is left: the hinge's friction (0.6 N m) exceeds the
-    # door's largest gravity torque (0.38 kg, its centre 10 cm from the hinge: 0.37 N m, flat), over its whole
-    # range, and it is damped (tested: released at 15, 30 and 45 deg it stays within 3 deg)
-    density=400.0, damping=0.3, frictionloss=0.6, armature=0.002,
+    # a spring-balanced toaster-oven door stays where it is left: a spring about the hinge (0.3 N m / rad, the
+    # least-squares balance of the door's gravity torque, 0.38 kg x 9.81 x 0.10 m x sin(angle), over its range)
+    # and friction (0.3 N m, over the rest of that torque at every angle) with a stiff friction constraint
+    # (MuJoCo's default 20 ms lets a held load creep); damped. Measured: left at 0-80 deg, it moves < 0.7 deg in
+    # 5 s (tested: released at 15, 30 and 45 deg it stays within 3 deg)
+    density=400.0, damping=0.3, frictionloss=0.3, armature=0.002, stiffness=0.3, springref=0.0,
+    solreffriction=(0.005, 1.0),
 )
 OVEN = ObjectSpec(
     "oven", "a toaster oven",
@@ -81,7 +84,9 @@ class Oven(Task):
     objects = (OVEN,)
     looks = {"oven": _paint_oven, "oven_door": _paint_door}
     # the fingers point into the door, pitched 40 deg down; the gripper closes around the bar (on its axis)
-    grasp = GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.010, min_height_m=0.06)
+    # 2 cm past the bar's axis, so the bar sits deep between the pads: pulled at first out of the gripper's
+    # mouth (towards the robot), a bar held 1 cm deep slipped out with the door 50-55 deg open (measured, oracle)
+    grasp = GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.020, min_height_m=0.06)
     base_xy = (-0.72, 0.0)  # further back: the handle is grasped from the front and pulled towards the robot
     horizon_steps = 70
     label_groups = {"oven_top": ["oven/top_fl", "oven/top_fr", "oven/top_bl"],
@@ -101,7 +106,7 @@ class Oven(Task):
         yaw = aligned_yaw(yaw_of(layout.poses["oven"]), approach_yaw(h0[:2], rng)) + rng.normal(0, 0.05)
         sp = rng.uniform(0.8, 1.3)
         pitch = rng.uniform(0.2, 0.5)
-        final = rng.uniform(1.25, 1.45)
+        final = rng.uniform(1.35, 1.48)  # a person opens the door all the way (77-85 deg; it stops at 85)
         door = (("oven/door", final),)
         return [
             Keyframe(rng.uniform(1.0, 1.6) * sp, tuple(h0 + [-0.10, rng.normal(0, 0.03), 0.04]), yaw, pitch,
@@ -132,12 +137,12 @@ class Oven(Task):
         def handle(angle: float) -> np.ndarray:
             return self.site_world(layout, HANDLE, {"oven/door": angle})
 
-        h0 = handle(0.0)
-        wps = [Waypoint(se3.make_T(R, h0 - 0.10 * a), False, 1.5), Waypoint(se3.make_T(R, h0 + 0.010 * a), False, 1.0),
-               Waypoint(se3.make_T(R, h0 + 0.010 * a), True, 0.6)]
-        for ang in np.radians([10, 20, 30, 40, 50, 60, 70]):  # the door stays where it is left: pull it open
-            wps.append(Waypoint(se3.make_T(R, handle(ang) + 0.010 * a), True, 0.5))
-        p = handle(np.radians(70)) + 0.010 * a
+        h0, d = handle(0.0), self.grasp.pad_offset_m
+        wps = [Waypoint(se3.make_T(R, h0 - 0.10 * a), False, 1.5), Waypoint(se3.make_T(R, h0 + d * a), False, 1.0),
+               Waypoint(se3.make_T(R, h0 + d * a), True, 0.6)]
+        for ang in np.radians([10, 20, 30, 40, 50, 60, 70, 84]):  # the door stays where it is left: pull it open
+            wps.append(Waypoint(se3.make_T(R, handle(ang) + d * a), True, 0.5))
+        p = handle(np.radians(84)) + d * a
         wps += [Waypoint(se3.make_T(R, p), False, 0.5), Waypoint(se3.make_T(R, p - 0.08 * a + [0, 0, 0.05]), False, 0.8)]
         return wps
 

@@ -1,0 +1,118 @@
+"""The benchmark means what it says: held-out splits, success that needs the whole task, controls that must
+fail, a door that stays where it is left, a phone that errs like a phone."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_dev_and_test_scenes_are_disjoint_and_test_has_thirty_episodes():
+    from sim_eval.robot.rollout import EvalParams, episodes_of, eval_rng
+    from sim_eval.tasks import get_task
+
+    task = get_task("bread")
+    for i in range(5):
+        dev = task.sample_layout(eval_rng("dev", 0, "bread", i), 0.76).poses["bread"]
+        test = task.sample_layout(eval_rng("test", 0, "bread", i), 0.76).poses["bread"]
+        assert np.linalg.norm(dev[:2, 3] - test[:2, 3]) > 1e-6
+    assert episodes_of(EvalParams()) == 30 and episodes_of(EvalParams(split="dev")) == 15
+    with pytest.raises(ValueError, match="split"):
+        episodes_of(EvalParams(split="train"))
+
+
+def test_the_oven_door_stays_where_it_is_left():
+    """Released at 15, 30 and 45 deg (and nearly flat), the door moves less than 3 deg in 2 s."""
+    import mujoco
+
+    from sim_eval.robot.rollout import EvalParams, make_scene
+
+    s = make_scene("oven", 0, EvalParams(split="dev"))
+    j = s.model.joint("oven_door_hinge")
+    adr = s.model.jnt_qposadr[j.id]
+    q_arm = s.data.qpos[s.qadr].copy()
+    for deg in (15, 30, 45, 80):
+        s.reset(q_arm)
+        s.data.qpos[adr] = np.radians(deg)
+        mujoco.mj_forward(s.model, s.data)
+        for _ in range(int(2.0 / s.model.opt.timestep)):
+            mujoco.mj_step(s.model, s.data)
+        assert abs(np.degrees(s.data.qpos[adr]) - deg) < 3.0, deg
+
+
+class _Stopped:
+    """The oracle's plan cut short: ``keep`` waypoints, then (``release``) the gripper opens where it is, and
+    the last command holds."""
+
+    name = "stopped"
+
+    def __init__(self, scene, keep, release=False, replace=None):
+        from sim_eval.robot.oracle import interpolate, plan
+        from sim_eval.tasks.base import Waypoint
+
+        wps = plan(scene, scene.T_world_tcp())
+        wps = wps[:keep] if replace is None else replace(wps)
+        if release:
+            wps = wps + [Waypoint(wps[-1].T_world_tcp, False, 0.6)]
+        self.cmds = interpolate(scene.T_world_tcp(), False, wps, 10.0)
+        self.n = scene.task.horizon_steps
+
+    def reset(self, obs):
+        self.i = 0
+
+    def act(self):
+        c = self.cmds[min(self.i, len(self.cmds) - 1)]
+        self.i += 1
+        return c
+
+    def horizon(self):
+        return max(self.n, len(self.cmds) + 5)
+
+
+def _run(task, actor_factory):
+    from sim_eval.robot.rollout import EvalParams, run_episode
+
+    p = EvalParams(split="dev", video_episodes=0, points="privileged")
+    return run_episode(task, 1, p, actor_factory, ROOT / "datasets" / task / "labels.json")
+
+
+@pytest.mark.slow
+def test_controls_that_must_fail_fail_and_the_whole_oracle_succeeds():
+    from sim_eval.robot.actors import NoopActor, OracleActor
+
+    for task in ("bread", "oven", "fruit"):
+        assert _run(task, lambda s: OracleActor(s, 10.0))["success"], task
+        r = _run(task, lambda s: NoopActor(s, 10.0))
+        assert not r["success"] and r["phase"] == "never closed the gripper", (task, r["reason"])
+    # the slice lifted and never released; the fruit held over the bowl
+    r = _run("bread", lambda s: _Stopped(s, 4))
+    assert not r["success"] and r["phase"] == "held, never released", r["reason"]
+    r = _run("fruit", lambda s: _Stopped(s, 5))
+    assert not r["success"] and r["phase"] == "held, never released", r["reason"]
+    # the door pulled 20 deg, then let go: it stays there, and that is not open
+    r = _run("oven", lambda s: _Stopped(s, 5, release=True))
+    assert not r["success"] and 12 < r["joint_max_deg"]["oven/door"] < 30, (r["reason"], r["joint_max_deg"])
+
+
+def test_the_phone_depth_is_coarse_noisy_and_breaks_at_edges():
+    from sim_eval.robot.phone import PhoneParams, sensor_images
+
+    H, W = 480, 640
+    depth = np.full((H, W), 1.0)
+    depth[180:300, 260:380] = 0.8  # a box 20 cm in front of a wall 1 m away
+    rgb = np.full((H, W, 3), 128, np.uint8)
+    p = PhoneParams()
+    img, d = sensor_images(rgb, depth, p, np.random.default_rng(0))
+    flat = d[20:150, 20:200]
+    assert abs(np.nanstd(flat) / p.depth_sigma_1m - 1.0) < 0.5  # ~1 cm at 1 m (upsampling smooths a little)
+    assert np.isfinite(flat).all()  # no holes away from edges
+    edge = np.isnan(d[170:310, 250:390])
+    assert edge.any() and edge.mean() < 0.3  # holes at the box's edges only
+    box = d[200:280, 280:360]
+    assert abs(np.nanmedian(box) - 0.8) < 0.01
+    assert abs(float((img.astype(float) - 128).std()) - p.rgb_noise_dn) < 0.5
+    clean_rgb, clean_d = sensor_images(rgb, depth, PhoneParams(sensor=False), np.random.default_rng(0))
+    assert clean_rgb is rgb and clean_d is depth

@@ -97,7 +97,8 @@ def test_the_oven_door_opens_freely_in_every_evaluation_scene():
 
 def test_calibration_holds_in_every_evaluation_scene():
     """Objects, distractors and the robot at its start never hide the tags from the phone so much that the
-    calibration degrades: within 5 mm of the true phone pose in 6 scenes per task."""
+    calibration fails: from the phone's noisy images at jittered poses, within 5 mm of the true phone pose
+    (median of 6 dev scenes per task), and never 5 cm off."""
     from pathlib import Path
 
     import mujoco
@@ -107,13 +108,17 @@ def test_calibration_holds_in_every_evaluation_scene():
     from sim_eval.robot.rollout import EvalParams, make_scene, start_pose
     from sim_eval.robot.scene import TAG_SIZE_M, tag_poses_base
 
-    p = EvalParams()
+    from sim_eval.robot.phone import sensor_images
+
+    p = EvalParams(split="dev")
     for task in ("bread", "oven", "fruit"):
+        errs = []
         for i in range(6):
             s = make_scene(task, i, p)
             start_pose(s, Controller(s))
             mujoco.mj_forward(s.model, s.data)
-            rgb, _ = render_phone(s)
-            T_base_cam = calibrate(rgb, p.scene.phone.camera(), tag_poses_base(task, s.layout.table_height), TAG_SIZE_M)
-            err = np.linalg.norm((s.T_world_base @ T_base_cam)[:3, 3] - s.T_world_phone[:3, 3])
-            assert err < 0.005, (task, i, 1000 * err)
+            rgb, _ = sensor_images(*render_phone(s), s.cfg.phone, np.random.default_rng(i))
+            T_base_cam = calibrate(rgb, s.cfg.phone.camera(), tag_poses_base(task, s.layout.table_height), TAG_SIZE_M)
+            errs.append(np.linalg.norm((s.T_world_base @ T_base_cam)[:3, 3] - s.T_world_phone[:3, 3]))
+        # the phone's noisy image at a jittered pose: a few mm (exact images at the nominal pose: < 1 mm)
+        assert np.median(errs) < 0.005 and max(errs) < 0.05, (task, np.round(1000 * np.array(errs), 1))

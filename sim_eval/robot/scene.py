@@ -33,7 +33,9 @@ class SceneConfig:
 
     # z above the table top; on the left of the robot: the robot starts at the right edge of the workspace and
     # would stand between a camera on its right and the objects
-    phone_eye: tuple[float, float, float] = (-0.50, 0.34, 0.46)
+    # (a tripod 60 cm back, 55 cm up: jittered by a few cm, the tags stay in its view; from (-0.50, 0.34,
+    # 0.46), measured on dev scenes, a jitter of 3 cm left two of the four tags seen in half the scenes)
+    phone_eye: tuple[float, float, float] = (-0.60, 0.42, 0.55)
     phone_target: tuple[float, float, float] = (0.02, 0.0, 0.0)  # z above the table top
     phone: PhoneParams = field(default_factory=PhoneParams)
     light_diffuse: float = 0.65

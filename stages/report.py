@@ -45,25 +45,45 @@ def _stats(vals: list[float | None]) -> dict[str, float] | None:
             "max": float(v.max()), "n": int(len(v))}
 
 
+# Settings chosen by ground-truth error are chosen on the dev demonstrations (the first 40 recordings of a
+# task: every earlier sweep of this project used them); the figures reported are the rest's, the test ones.
+DEV_DEMONSTRATIONS = 40
+
+
+def is_dev(episode_id: str) -> bool:
+    """Is a demonstration in the dev subset: its recording's index (``ep0012``, ``ep0012-s1``) < 40?"""
+    import re
+
+    m = re.search(r"\d+", episode_id)
+    return bool(m) and int(m.group()) < DEV_DEMONSTRATIONS
+
+
 def summarise(figures: dict[str, dict[str, Any]], dropped: dict[str, dict[str, str]], total: int) -> dict[str, Any]:
+    """Kept fraction over every demonstration; each figure over all, over the dev subset (``figures_dev``)
+    and over the rest (``figures_test``, the one to report)."""
     out = {"episodes_total": total, "episodes_kept": len(figures),
            "kept_fraction": len(figures) / total if total else 0.0,
-           "dropped": dropped, "figures": {}}
-    for k, _ in FIGURES:
-        s = _stats([f.get(k) for f in figures.values()])
-        if s:
-            out["figures"][k] = s
+           "dropped": dropped, "figures": {}, "figures_dev": {}, "figures_test": {},
+           "dev_rule": f"dev = recordings ep0000-ep{DEV_DEMONSTRATIONS - 1:04d}; test = the rest"}
+    for part, keep in (("figures", lambda e: True), ("figures_dev", is_dev), ("figures_test", lambda e: not is_dev(e))):
+        for k, _ in FIGURES:
+            st = _stats([f.get(k) for e, f in figures.items() if keep(e)])
+            if st:
+                out[part][k] = st
     return out
 
 
 def markdown(task: str, s: dict[str, Any]) -> str:
     lines = [f"## Dataset report: {task}", "",
              f"{s['episodes_kept']} of {s['episodes_total']} demonstrations kept ({100 * s['kept_fraction']:.0f} %)", "",
-             "| figure | median | mean | p90 | max |", "| --- | ---: | ---: | ---: | ---: |"]
+             f"Figures over the test demonstrations ({s.get('dev_rule', '')}); the dev median beside them.", "",
+             "| figure | median | mean | p90 | max | dev median |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for k, label in FIGURES:
-        f = s["figures"].get(k)
+        f = s.get("figures_test", s["figures"]).get(k)
+        d = s.get("figures_dev", {}).get(k)
         if f:
-            lines.append(f"| {label} | {f['median']:.2f} | {f['mean']:.2f} | {f['p90']:.2f} | {f['max']:.2f} |")
+            lines.append(f"| {label} | {f['median']:.2f} | {f['mean']:.2f} | {f['p90']:.2f} | {f['max']:.2f} | "
+                         f"{'' if d is None else format(d['median'], '.2f')} |")
     if s["dropped"]:
         lines += ["", "Dropped demonstrations:", ""]
         lines += [f"- {e} (at {d['stage']}): {d['reason']}" for e, d in sorted(s["dropped"].items())]

@@ -2,7 +2,7 @@
 trainer and evaluator (nothing is copied): which store the policy learns from, which trainer options, which
 actor, and where the evaluation's object points come from. Every row runs on the same evaluation seeds.
 
-    egozero table --tasks bread,oven,fruit --episodes 15
+    egozero table [--tasks bread,oven,fruit] [--episodes N] [--set eval.split=test]
 
 Stores it needs (``make table`` builds them first, each reusing the stage cache):
 ``datasets/<task>/dataset.zarr`` (EgoZero), ``dataset_mono.zarr`` (``--dag stages.dag:build_mono``),
@@ -75,14 +75,16 @@ def actor_for(row: Row, root: Path, task: str, progress: bool) -> ActorSpec:
     return ActorSpec("policy", str(train(store, runs, pcfg, tcfg, progress=progress)))
 
 
-def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str], episodes: int,
+def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str], episodes: int | None,
               scheduler: str, workers: int | None, progress: bool = True) -> dict:
+    """Every row on every task, on the same evaluation scenes (``eval.split``: test unless set; ``episodes``
+    None: the split's default)."""
     cells = {}
     for task in tasks:
         for row in rows:
             actor = actor_for(row, root, task, progress)
             p = params_from_sets(base_sets + [f"eval.points={row.points}"])
-            p = dataclasses.replace(p, episodes=episodes, video_episodes=min(p.video_episodes, 1))
+            p = dataclasses.replace(p, episodes=episodes or p.episodes, video_episodes=min(p.video_episodes, 1))
             r = evaluate(task, actor, p, root, scheduler, workers, progress=progress)
             lo, hi = wilson(r["successes"], r["episodes"])
             cells[f"{row.name}/{task}"] = {"row": row.name, "task": task, "successes": r["successes"],
@@ -90,14 +92,17 @@ def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str
                                            "failure_reasons": r["failure_reasons"], "actor": actor.key(),
                                            "point_error_mm_median": r["point_error_mm_median"]}
             print(f"{task:6s} {row.name:16s} {r['successes']}/{r['episodes']}")
-    return {"tasks": tasks, "rows": [dataclasses.asdict(r) for r in rows], "episodes": episodes,
+    split = params_from_sets(base_sets).split
+    return {"tasks": tasks, "rows": [dataclasses.asdict(r) for r in rows], "split": split,
+            "episodes": next((c["episodes"] for c in cells.values()), episodes),
             "eval_sets": base_sets, "cells": cells, "paper": paper_figures(tasks, rows)}
 
 
 def markdown(t: dict) -> str:
     tasks = t["tasks"]
     head = "| method | " + " | ".join(f"{x} (sim)" for x in tasks) + " | " + " | ".join(f"{x} (paper)" for x in tasks) + " |"
-    lines = [f"# Table 1 in simulation: successes out of {t['episodes']} (Wilson 95 % interval)", "", head,
+    lines = [f"# Table 1 in simulation ({t.get('split', 'test')} split): successes out of {t['episodes']} "
+             "(Wilson 95 % interval)", "", head,
              "|---|" + "---|" * (2 * len(tasks))]
     for row in t["rows"]:
         sim = []
@@ -163,7 +168,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("table", help="the paper's Table 1 in simulation (baselines and ablations)")
     p.add_argument("--tasks", default="", help="comma-separated (default: every registered task)")
     p.add_argument("--rows", default="", help="comma-separated subset of: " + ",".join(r.name for r in ROWS))
-    p.add_argument("--episodes", type=int, default=15)
+    p.add_argument("--episodes", type=int, default=None, help="default: the split's (test 30)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="eval.X=V | scene.X=V | ...")
     p.add_argument("--scheduler", default="local")
     p.add_argument("--workers", type=int, default=None)

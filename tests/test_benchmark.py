@@ -116,3 +116,22 @@ def test_the_phone_depth_is_coarse_noisy_and_breaks_at_edges():
     assert abs(float((img.astype(float) - 128).std()) - p.rgb_noise_dn) < 0.5
     clean_rgb, clean_d = sensor_images(rgb, depth, PhoneParams(sensor=False), np.random.default_rng(0))
     assert clean_rgb is rgb and clean_d is depth
+
+
+def test_novel_instances_look_and_measure_otherwise_and_stay_graspable():
+    from sim_eval.robot.instances import MAX_GRIP_M, SCALE_RANGE, _narrowest, novel_instance
+    from sim_eval.tasks import get_task
+    from sim_eval.world.textures import texture
+
+    for name in ("bread", "oven", "fruit"):
+        task = get_task(name)
+        novel = novel_instance(task, np.random.default_rng(1))
+        assert novel.point_names() == task.point_names() and get_task(name) is task  # the registry's is untouched
+        for a, b in zip(task.objects, novel.objects):
+            s = b.geoms[0].size[0] / a.geoms[0].size[0]
+            assert SCALE_RANGE[0] - 1e-9 <= s <= SCALE_RANGE[1] + 1e-9 or (a.movable and _narrowest(b) <= MAX_GRIP_M + 1e-9)
+            if a.movable:
+                assert _narrowest(b) <= max(MAX_GRIP_M, _narrowest(a)) + 1e-9
+        for k in task.textures():
+            old, new = texture(k, 0, task.looks, size=64), texture(k, 0, novel.looks, size=64)
+            assert np.abs(old.astype(float) - new).mean() > 10.0, (name, k)

@@ -45,6 +45,7 @@ class EvalParams:
     table_height: float = 0.0  # 0: drawn from the task's table heights
     object_shift: tuple[float, float] = (0.0, 0.0)  # every object moved by (dx, dy) metres
     points: str = "correspondence"  # correspondence | mono_depth | privileged
+    instances: str = "standard"  # standard | novel: objects whose looks and sizes no demonstration had
     shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
@@ -88,7 +89,14 @@ def make_scene(task_name: str, index: int, p: EvalParams, layout=None) -> RobotS
             for T in layout.poses.values():
                 T[:2, 3] += p.object_shift
     seed = int(rng.integers(1 << 30))
-    return RobotScene.build(task, layout, vary_scene(p.scene, rng), seed)
+    cfg = vary_scene(p.scene, rng)
+    if p.instances == "novel":
+        from .instances import novel_instance
+
+        task = novel_instance(task, rng)
+    elif p.instances != "standard":
+        raise ValueError(f"eval.instances must be standard or novel, got {p.instances!r}")
+    return RobotScene.build(task, layout, cfg, seed)
 
 
 def start_pose(scene: RobotScene, ctrl: Controller) -> np.ndarray:

@@ -49,12 +49,12 @@ class _Stopped:
 
     name = "stopped"
 
-    def __init__(self, scene, keep, release=False, replace=None):
+    def __init__(self, scene, keep, release=False):
         from sim_eval.robot.oracle import interpolate, plan
         from sim_eval.tasks.base import Waypoint
 
         wps = plan(scene, scene.T_world_tcp())
-        wps = wps[:keep] if replace is None else replace(wps)
+        wps = wps[:keep]
         if release:
             wps = wps + [Waypoint(wps[-1].T_world_tcp, False, 0.6)]
         self.cmds = interpolate(scene.T_world_tcp(), False, wps, 10.0)

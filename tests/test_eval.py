@@ -61,7 +61,7 @@ def test_scripted_oracle_succeeds_in_physics():
     r = run_episode("bread", 0, p, lambda s: OracleActor(s, p.control.control_hz), ROOT / "datasets/bread/labels.json")
     assert r["success"], r["reason"]
     assert r["phase"] == "success" and r["object_rise_cm"] > 3  # the slice was carried, not pushed
-    # from the phone's noisy, blurred image at a jittered pose (exact images: < 1 mm, 0.05 deg)
+    # from the phone's noisy, blurred image at a jittered pose (exact images at the former fixed pose: < 1 mm)
     assert r["calibration"]["position_mm"] < 15 and r["calibration"]["rotation_deg"] < 1
     assert r["ik_error_mm_p95"] < 2.0
 

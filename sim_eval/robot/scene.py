@@ -184,9 +184,8 @@ class RobotScene:
         """The task bodies (objects and their parts) the robot touches now."""
         m, d = self.model, self.data
         if not hasattr(self, "_robot_bodies"):
-            root = m.body("panda_base").id
-            chain = lambda b: b if b in (0, root) else chain(int(m.body_parentid[b]))  # noqa: E731
-            self._robot_bodies = {b for b in range(m.nbody) if chain(b) == root}
+            root = m.body("panda_base").id  # the robot: every body in the tree under its base
+            self._robot_bodies = {b for b in range(m.nbody) if int(m.body_rootid[b]) == root}
             names = {o.name for o in self.task.objects} | {f"{o.name}_{p.name}" for o in self.task.objects for p in o.parts}
             self._task_bodies = {m.body(n).id: n for n in names}
         out = set()

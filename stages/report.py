@@ -76,10 +76,14 @@ def summarise(figures: dict[str, dict[str, Any]], dropped: dict[str, dict[str, s
 def markdown(task: str, s: dict[str, Any]) -> str:
     lines = [f"## Dataset report: {task}", "",
              f"{s['episodes_kept']} of {s['episodes_total']} demonstrations kept ({100 * s['kept_fraction']:.0f} %)", "",
-             f"Figures over the test demonstrations ({s.get('dev_rule', '')}); the dev median beside them.", "",
+             (f"Figures over the test demonstrations ({s.get('dev_rule', '')}); the dev median beside them."
+              if s.get("figures_test") else
+              "Figures over every demonstration: none lies beyond the dev subset (the first "
+              f"{DEV_DEMONSTRATIONS} recordings), so none is held out."), "",
              "| figure | median | mean | p90 | max | dev median |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    shown = s.get("figures_test") or s["figures"]
     for k, label in FIGURES:
-        f = s.get("figures_test", s["figures"]).get(k)
+        f = shown.get(k)
         d = s.get("figures_dev", {}).get(k)
         if f:
             lines.append(f"| {label} | {f['median']:.2f} | {f['mean']:.2f} | {f['p90']:.2f} | {f['max']:.2f} | "

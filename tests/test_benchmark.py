@@ -135,3 +135,14 @@ def test_novel_instances_look_and_measure_otherwise_and_stay_graspable():
         for k in task.textures():
             old, new = texture(k, 0, task.looks, size=64), texture(k, 0, novel.looks, size=64)
             assert np.abs(old.astype(float) - new).mean() > 10.0, (name, k)
+
+
+def test_dataset_figures_are_reported_on_held_out_demonstrations():
+    from stages.report import markdown, summarise
+
+    s = summarise({"ep0001": {"action_error_cm": 0.5}, "ep0050": {"action_error_cm": 0.9},
+                   "ep0060-s1": {"action_error_cm": 1.1}}, {}, 3)
+    assert s["figures_test"]["action_error_cm"]["median"] == 1.0 and s["figures_dev"]["action_error_cm"]["n"] == 1
+    assert "| action label error (cm) | 1.00 |" in markdown("bread", s)
+    few = summarise({"ep0001": {"action_error_cm": 0.5}}, {}, 1)  # a lab's first recordings: all dev
+    assert not few["figures_test"] and "none is held out" in markdown("bread", few)

@@ -68,7 +68,11 @@ class StageInfo:
 
 
 def episode_key(info: StageInfo, upstream_keys: dict[str, str], source: EpisodeSource | None) -> str:
-    src = None if source is None else {"digest": source.digest, "segment": source.segment}
+    src = None
+    if source is not None and not info.stage.upstream:
+        src = {"digest": source.digest, "segment": source.segment}
+    elif source is not None and info.stage.sidecars:  # the recording itself enters through the upstream keys
+        src = {"sidecars": {n: source.sidecar_digest(n) for n in info.stage.sidecars}}
     return hash_parts("stage", info.stage.name, info.fingerprint, info.params, sorted(upstream_keys.items()), src)
 
 
@@ -244,8 +248,14 @@ class Runner:
         changed = [u for u, k in upstream.items() if pu.get(u) != k]
         if changed:
             return "upstream changed: " + ", ".join(changed)
-        if source is not None and prev.get("digests", {}).get(eid) != source.digest:
+        if source is not None and not self.dag[name].upstream and prev.get("digests", {}).get(eid) != source.digest:
             return "raw recording changed"
+        if source is not None and self.dag[name].sidecars:
+            now = {n: source.sidecar_digest(n) for n in self.dag[name].sidecars}
+            was = prev.get("sidecar_digests", {}).get(eid, {})
+            changed = [n for n in now if was.get(n) != now[n]]
+            if changed:
+                return "sidecar changed: " + ", ".join(changed)
         if prev["keys"][eid] == self.key_cache.get((name, eid)):
             return "entry missing from cache"
         return "inputs changed"
@@ -337,6 +347,9 @@ class Runner:
             }
             if not self.dag[n].upstream:
                 manifest["stages"][n]["digests"] = {e: by_id[e].digest for e in rs if e in by_id}
+            if self.dag[n].sidecars:
+                manifest["stages"][n]["sidecar_digests"] = {
+                    e: {c: by_id[e].sidecar_digest(c) for c in self.dag[n].sidecars} for e in rs if e in by_id}
         if not self.cfg.dry_run:
             write_manifest(self.dataset_dir, manifest, started)
         return manifest
@@ -352,7 +365,7 @@ class Runner:
                 if any(p is None for p in prev):
                     continue  # that episode failed before a fan-in, or a fan-in left it out
                 ups = {u: p["key"] for u, p in zip(st.upstream, prev)}
-                src = by_id[eid] if not st.upstream else None
+                src = by_id[eid] if not st.upstream or st.sidecars else None
                 key = episode_key(info, ups, src)
                 self.key_cache[(name, eid)] = key
                 upstream_keys[name][eid] = ups

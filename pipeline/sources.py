@@ -50,17 +50,41 @@ class DigestMemo:
         self.dirty = False
 
 
-def folder_digest(folder: Path, memo: DigestMemo) -> str:
-    """Content digest of every file under ``folder`` (hidden files excluded)."""
-    files = sorted(
-        p for p in folder.rglob("*") if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)
-    )
-    if not files:
-        raise FileNotFoundError(f"recording {folder} holds no files")
+SIDECARS = "sidecars"  # <recording>/sidecars/<name>/: outputs of models run beside a recording
+
+
+def _digest_files(root: Path, files: list[Path], memo: DigestMemo) -> str:
     h = hashlib.sha256()
     for p in files:
-        h.update(p.relative_to(folder).as_posix().encode() + b"\0" + memo.file_digest(p).encode() + b"\n")
+        h.update(p.relative_to(root).as_posix().encode() + b"\0" + memo.file_digest(p).encode() + b"\n")
     return h.hexdigest()
+
+
+def _visible_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("*")
+                  if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts))
+
+
+def folder_digest(folder: Path, memo: DigestMemo) -> str:
+    """Content digest of every file under ``folder`` (hidden files and ``sidecars/`` excluded: a stage that
+    reads a sidecar declares it, and its key takes that sidecar's digest, ``sidecar_digests``)."""
+    files = [p for p in _visible_files(folder) if p.relative_to(folder).parts[0] != SIDECARS]
+    if not files:
+        raise FileNotFoundError(f"recording {folder} holds no files")
+    return _digest_files(folder, files, memo)
+
+
+def sidecar_digests(folder: Path, memo: DigestMemo) -> tuple[tuple[str, str], ...]:
+    """(name, content digest) of each ``folder/sidecars/<name>/`` that holds files, sorted by name."""
+    root = folder / SIDECARS
+    if not root.is_dir():
+        return ()
+    out = []
+    for d in sorted(x for x in root.iterdir() if x.is_dir() and not x.name.startswith(".")):
+        files = _visible_files(d)
+        if files:
+            out.append((d.name, _digest_files(d, files, memo)))
+    return tuple(out)
 
 
 def discover_folders(recordings: str, memo: DigestMemo | None = None, params=None) -> list[EpisodeSource]:
@@ -71,5 +95,6 @@ def discover_folders(recordings: str, memo: DigestMemo | None = None, params=Non
     memo = memo or DigestMemo(None)
     out = []
     for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
-        out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo)))
+        out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo),
+                                 sidecars=sidecar_digests(d, memo)))
     return out

@@ -39,13 +39,19 @@ class Output:
 class EpisodeSource:
     """The raw input of one episode: a recording folder, optionally one segment of it.
 
-    ``digest``: content digest of the recording's files (the first stage's key input).
+    ``digest``: content digest of the recording's files (the first stage's key input), ``sidecars/`` left
+    out: a stage that reads ``sidecars/<name>/`` declares it (``stage(..., sidecars=(name,))``) and its key
+    takes that sidecar's digest.
     """
 
     episode_id: str
     path: str
     digest: str
     segment: dict[str, Any] | None = None
+    sidecars: tuple[tuple[str, str], ...] = ()  # (name, digest) of the recording's sidecars/<name>/
+
+    def sidecar_digest(self, name: str) -> str | None:
+        return dict(self.sidecars).get(name)
 
 
 class Inputs(Mapping[str, Any]):
@@ -78,6 +84,7 @@ class Stage:
     params_type: type
     upstream: tuple[str, ...] = ()
     fan_in: bool = False
+    sidecars: tuple[str, ...] = ()
 
     @property
     def module(self) -> str:
@@ -87,14 +94,20 @@ class Stage:
         return code_fingerprint(self.module)
 
 
-def stage(name: str, *, upstream: tuple[str, ...] = (), params: type | None = None, fan_in: bool = False):
-    """Declare a stage (decorator). ``params``: a dataclass type whose defaults are the paper's values."""
+def stage(name: str, *, upstream: tuple[str, ...] = (), params: type | None = None, fan_in: bool = False,
+          sidecars: tuple[str, ...] = ()):
+    """Declare a stage (decorator). ``params``: a dataclass type whose defaults are the paper's values;
+    ``sidecars``: the recording sidecars (``<recording>/sidecars/<name>/``) it reads, whose digests enter
+    its key (a per-episode stage only)."""
 
     def wrap(fn: Callable[..., Any]) -> Stage:
         ptype = params if params is not None else NoParams
         if not dataclasses.is_dataclass(ptype):
             raise TypeError(f"stage {name!r}: params must be a dataclass type, got {ptype!r}")
-        return Stage(name=name, fn=fn, params_type=ptype, upstream=tuple(upstream), fan_in=fan_in)
+        if sidecars and fan_in:
+            raise TypeError(f"stage {name!r}: a fan-in stage cannot read sidecars")
+        return Stage(name=name, fn=fn, params_type=ptype, upstream=tuple(upstream), fan_in=fan_in,
+                     sidecars=tuple(sidecars))
 
     return wrap
 

@@ -2,68 +2,113 @@
 place of ``triangulate`` in a variant DAG (``stages.dag:build_mono``, ``stages.dag:build_privileged``);
 everything downstream (episode, outliers, augment, quality, the store) is unchanged.
 
-- ``mono_depth``: the labels' first-frame pixels unprojected with a *monocular depth estimate*. No depth
-  network runs here, so the estimate is simulated the way the paper reports them behaving: the true depth
-  warped by a smooth random spatial field, times a scale and plus a shift (relative depth is only known up
-  to an affine map), then calibrated per scene by an affine fit to the depths of ArUco tags at known places
-  (the paper's appendix). In the recordings the "tags" are four known points on the table; the true depth
-  of a labelled pixel is that of its true keypoint (exact where the correspondence is right).
+- ``mono_depth``: the tracked labels unprojected with a *monocular depth network's* map, calibrated to ArUco
+  tags as the paper's appendix does. It reads what a recording has beside it, the sidecar
+  ``sidecars/mono_depth/`` (for the simulated recordings, ``sim_eval.recorder.mono_depth`` writes what the
+  simulated network gives; for real ones, run the network on the frames and write the same files):
+  the network's maps of some RGB frames (``depth.npz``: ``estimate`` (K, S, S) metres,
+  ``capture_timestamp_ns`` (K,), ``tags_estimate`` (S, S)) and a shot of ArUco tags on the table
+  (``tags_rgb.jpg``, with ``tags.json``: their printed size). The tags are detected (OpenCV), each one's pose
+  found from its corners' rays (PnP), and an affine map fitted from the network's depth at the corners to
+  their depth; the labels' pixels are those that tracking found in the first mapped frame of the pre-grasp
+  window, their depth that frame's calibrated map there, and the points are carried into the first camera
+  frame with the SLAM poses. Nothing reads the ground truth.
 - ``privileged``: the true keypoints in the first camera frame (simulated recordings only): the upper bound
   that shows what perception costs.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from geometry import se3
+from geometry.aruco import detect_corners, tag_corners, tag_pose
 from geometry.camera import Camera
 from pipeline.stage import Output, stage
 
+from .aria_reader import RecordingError
 from .ground_truth import ground_truth
 
-TABLE_TAGS_XY = ((-0.22, 0.30), (0.36, 0.34), (0.36, -0.30), (-0.24, -0.22))  # on the table (world x, y)
+SIDECAR = "mono_depth"
 
 
 @dataclass(frozen=True)
 class MonoDepthParams:
-    field_amplitude: float = 0.10  # relative depth error of the smooth field (peak)
-    field_waves: int = 3  # sinusoids in the field
-    field_period_px: float = 350.0  # their spatial period at 512 px width
-    scale_range: tuple[float, float] = (0.6, 1.4)  # the estimate's unknown scale
-    shift_range_m: tuple[float, float] = (-0.15, 0.15)  # and shift
-    seed: int = 0
-    frame_match_s: float = 0.002
+    min_tags: int = 2  # tags detected in the calibration shot, at least
+    max_corner_ray_deg: float = 80.0  # tags seen farther off-axis are not used (no pinhole equivalent)
 
 
-def smooth_field(uv: np.ndarray, width: int, rng: np.random.Generator, p: MonoDepthParams) -> np.ndarray:
-    """A smooth random relative error (N,) at pixels uv (N, 2): a sum of random plane waves."""
-    out = np.zeros(len(uv))
-    s = width / 512.0
-    for _ in range(p.field_waves):
-        k = rng.normal(size=2)
-        k = 2 * np.pi * k / np.linalg.norm(k) / (p.field_period_px * s * rng.uniform(0.7, 1.3))
-        out += np.sin(uv @ k + rng.uniform(0, 2 * np.pi))
-    return p.field_amplitude * out / p.field_waves
+def sample_map(depth: np.ndarray, uv: np.ndarray, width: int) -> np.ndarray:
+    """Bilinear samples (N,) of a map (S, S) at image pixels uv (N, 2) of a ``width``-px image (OpenCV
+    pixel centres); NaN outside the map or where a neighbour is 0 (nothing imaged)."""
+    S = depth.shape[0]
+    q = (np.asarray(uv, float) + 0.5) * (S / width) - 0.5
+    out = np.full(len(q), np.nan)
+    ok = np.isfinite(q).all(1) & (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= S - 1) & (q[:, 1] <= S - 1)
+    if not ok.any():
+        return out
+    x, y = q[ok, 0], q[ok, 1]
+    x0, y0 = np.minimum(np.floor(x).astype(int), S - 2), np.minimum(np.floor(y).astype(int), S - 2)
+    fx, fy = x - x0, y - y0
+    d = depth.astype(np.float64)
+    c = np.stack([d[y0, x0], d[y0, x0 + 1], d[y0 + 1, x0], d[y0 + 1, x0 + 1]])
+    v = (c[0] * (1 - fx) * (1 - fy) + c[1] * fx * (1 - fy) + c[2] * (1 - fx) * fy + c[3] * fx * fy)
+    v[(c <= 0).any(0)] = np.nan
+    out[ok] = v
+    return out
 
 
-def simulate_mono_depth(z_true: np.ndarray, uv: np.ndarray, z_tags: np.ndarray, uv_tags: np.ndarray, width: int,
-                        rng: np.random.Generator, p: MonoDepthParams) -> tuple[np.ndarray, dict]:
-    """Calibrated monocular depth (N,) of the points: the estimate is (1 + field) z a + b with unknown a, b;
-    the calibration fits z_tags ~ alpha est + beta on the tags (least squares) and applies it."""
-    a = rng.uniform(*p.scale_range)
-    b = rng.uniform(*p.shift_range_m)
-    seed = int(rng.integers(1 << 31))  # one field per scene, shared by the points and the tags
+def calibrate_tags(tags_rgb: np.ndarray, tags_estimate: np.ndarray, camera: Camera, size_m: float,
+                   p: MonoDepthParams) -> tuple[float, float, dict]:
+    """(alpha, beta, info): the affine map z = alpha estimate + beta fitted over the detected tags' corners,
+    each tag's corner depths from its own pose (``geometry.aruco.tag_pose``). Raises ValueError with fewer
+    than ``min_tags`` usable tags."""
+    found = detect_corners(tags_rgb)
+    z, est, used = [], [], []
+    for i, c in sorted(found.items()):
+        rays = camera.unproject(c)
+        if np.degrees(np.arccos(np.clip(rays[:, 2] / np.linalg.norm(rays, axis=1), -1, 1))).max() > p.max_corner_ray_deg:
+            continue
+        try:
+            T_cam_tag = tag_pose(c, camera, size_m)
+        except ValueError:
+            continue
+        e = sample_map(tags_estimate, c, camera.width)
+        if not np.isfinite(e).all():
+            continue
+        z.append(tag_corners(T_cam_tag, size_m)[:, 2])
+        est.append(e)
+        used.append(i)
+    if len(used) < p.min_tags:
+        raise ValueError(f"{len(used)} usable ArUco tags in the calibration shot (detected {sorted(found)}), "
+                         f"need >= {p.min_tags}")
+    z, est = np.concatenate(z), np.concatenate(est)
+    A = np.c_[est, np.ones_like(est)]
+    (alpha, beta), *_ = np.linalg.lstsq(A, z, rcond=None)
+    resid = A @ np.array([alpha, beta]) - z
+    return float(alpha), float(beta), {"tags": used, "fit": [float(alpha), float(beta)],
+                                       "tag_rms_m": float(np.sqrt(np.mean(resid ** 2)))}
 
-    def estimate(z: np.ndarray, q: np.ndarray) -> np.ndarray:
-        return (1.0 + smooth_field(q, width, np.random.default_rng(seed), p)) * z * a + b
 
-    e_pts, e_tags = estimate(z_true, uv), estimate(z_tags, uv_tags)
-    A = np.c_[e_tags, np.ones_like(e_tags)]
-    (alpha, beta), *_ = np.linalg.lstsq(A, z_tags, rcond=None)
-    return alpha * e_pts + beta, {"scale": float(a), "shift_m": float(b), "fit": [float(alpha), float(beta)]}
+def read_sidecar(recording: Path) -> tuple[dict, np.ndarray, float]:
+    """(depth.npz arrays, the tag shot (H, W, 3) RGB, the tags' size) of ``recording/sidecars/mono_depth``."""
+    import cv2
+
+    folder = recording / "sidecars" / SIDECAR
+    for f in ("depth.npz", "tags_rgb.jpg", "tags.json"):
+        if not (folder / f).is_file():
+            raise RecordingError(folder / f, "missing: the mono-depth ablation needs the depth network's sidecar "
+                                 "(the simulated recorder writes it; for a real recording, run the network)")
+    with np.load(folder / "depth.npz") as z:
+        arrays = {k: z[k] for k in ("estimate", "capture_timestamp_ns", "tags_estimate")}
+    img = cv2.imread(str(folder / "tags_rgb.jpg"))
+    if img is None:
+        raise RecordingError(folder / "tags_rgb.jpg", "unreadable image")
+    size = float(json.loads((folder / "tags.json").read_text())["size_m"])
+    return arrays, img[:, :, ::-1].copy(), size
 
 
 def _no_multiview(n: int) -> dict[str, np.ndarray]:
@@ -84,27 +129,45 @@ def _truth(ing, co, max_dt: float):
     return se3.apply(se3.inv(T_wc0), kp_world[None])[0], T_wc0, demo
 
 
-@stage("triangulate", upstream=("ingest", "correspondence"), params=MonoDepthParams)
+@stage("triangulate", upstream=("ingest", "tracking"), params=MonoDepthParams, sidecars=(SIDECAR,))
 def mono_depth(inputs, params: MonoDepthParams) -> Output:
-    ing, co = inputs["ingest"], inputs["correspondence"]
+    ing, tr = inputs["ingest"], inputs["tracking"]
     camera = Camera.from_dict(ing.attrs["camera"])
-    kp_cam0, T_wc0, demo = _truth(ing, co, params.frame_match_s)
-    uv = co["uv0"]
-    rays = camera.unproject(uv)
-    z_true = kp_cam0[:, 2]
-    h = float(demo["table_height"])
-    tags_cam = se3.apply(se3.inv(T_wc0), np.array([[x, y, h] for x, y in TABLE_TAGS_XY])[None])[0]
-    uv_tags, vis = camera.project(tags_cam)
-    if vis.sum() < 2:
-        return Output(drop=f"mono depth: {int(vis.sum())} calibration tags in view, need >= 2")
-    tag = f"{ing.attrs.get('recording', '')}|{ing.attrs.get('segment', '')}"  # one estimate per episode
-    rng = np.random.default_rng(np.random.SeedSequence([params.seed, *tag.encode()]))
-    z, info = simulate_mono_depth(z_true, uv, tags_cam[vis, 2], uv_tags[vis], camera.width, rng, params)
-    pts = rays / rays[:, 2:3] * z[:, None]
-    n = len(pts)
-    return Output(arrays={"object_points": pts, **_no_multiview(n)},
-                  attrs={"point_names": co.attrs["point_names"], "failed": [], "width": camera.width,
-                         "source": "mono_depth (simulated)", "mono": info})
+    arrays, tags_rgb, size = read_sidecar(Path(ing.attrs["recording_path"]))
+    try:
+        alpha, beta, info = calibrate_tags(tags_rgb, arrays["tags_estimate"], camera, size, params)
+    except ValueError as e:
+        return Output(drop=f"mono depth: {e}")
+    names = tr.attrs["point_names"]
+    uv, vis, frames = tr["uv"], tr["visible"], tr["frames"]  # (N, F, 2), (N, F), (F,)
+    stamps = ing["capture_timestamp_ns"][frames]
+    at = {int(t): k for k, t in enumerate(arrays["capture_timestamp_ns"])}
+    mapped = [(f, at[int(t)]) for f, t in enumerate(stamps) if int(t) in at]  # (tracked frame, map index)
+    if not mapped:
+        return Output(drop="mono depth: no frame of the depth network's sidecar falls in the tracked pre-grasp "
+                           f"window ({len(frames)} frames)")
+    T_world_cam = ing["T_world_cam"][frames]
+    N = len(names)
+    pts = np.full((N, 3), np.nan)
+    used_frame = np.full(N, -1)
+    for n in range(N):
+        for f, k in mapped:  # the first mapped frame where tracking sees the point
+            if not vis[n, f] or not np.isfinite(uv[n, f]).all():
+                continue
+            e = sample_map(arrays["estimate"][k], uv[n, f][None], camera.width)[0]
+            if not np.isfinite(e):
+                continue
+            ray = camera.unproject(uv[n, f][None])[0]
+            p_cam = ray / ray[2] * (alpha * e + beta)
+            pts[n] = se3.apply(se3.inv(T_world_cam[0]) @ T_world_cam[f], p_cam[None])[0]
+            used_frame[n] = int(frames[f])
+            break
+    ok = np.isfinite(pts).all(1)
+    failed = [f"{names[n]}: not tracked in any frame the depth network mapped" for n in np.flatnonzero(~ok)]
+    return Output(arrays={"object_points": np.where(ok[:, None], pts, 0.0), **_no_multiview(N), "ok": ok,
+                          "mono_frame": used_frame},
+                  attrs={"point_names": names, "failed": failed, "width": camera.width,
+                         "source": "mono_depth (depth network sidecar, ArUco-calibrated)", "mono": info})
 
 
 @dataclass(frozen=True)

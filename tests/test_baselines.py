@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.point_sources import MonoDepthParams, simulate_mono_depth
+from sim_eval.world.mono_depth import MonoDepthModel, simulate_mono_depth
 
 
 def _scene(rng):
@@ -19,7 +19,7 @@ def _scene(rng):
 def test_mono_depth_calibration_removes_scale_and_shift_exactly_without_a_field():
     rng = np.random.default_rng(0)
     z, uv, z_t, uv_t = _scene(rng)
-    est, info = simulate_mono_depth(z, uv, z_t, uv_t, 512, np.random.default_rng(1), MonoDepthParams(field_amplitude=0.0))
+    est, info = simulate_mono_depth(z, uv, z_t, uv_t, 512, np.random.default_rng(1), MonoDepthModel(field_amplitude=0.0))
     assert abs(info["scale"] - 1) > 0.01 or abs(info["shift_m"]) > 0.01  # it was distorted ...
     assert np.allclose(est, z, atol=1e-9)  # ... and the affine fit to the tags undoes it
 
@@ -27,7 +27,7 @@ def test_mono_depth_calibration_removes_scale_and_shift_exactly_without_a_field(
 def test_mono_depth_field_leaves_a_smooth_calibrated_error_and_is_seeded():
     rng = np.random.default_rng(0)
     z, uv, z_t, uv_t = _scene(rng)
-    p = MonoDepthParams()
+    p = MonoDepthModel()
     a, _ = simulate_mono_depth(z, uv, z_t, uv_t, 512, np.random.default_rng(5), p)
     b, _ = simulate_mono_depth(z, uv, z_t, uv_t, 512, np.random.default_rng(5), p)
     c, _ = simulate_mono_depth(z, uv, z_t, uv_t, 512, np.random.default_rng(6), p)

@@ -268,3 +268,28 @@ def test_existing_dask_cluster_gives_identical_keys_and_bytes_to_sync(tmp_path):
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_sidecar_enters_only_the_key_of_the_stage_that_reads_it(tmp_path, capsys):
+    """``sidecars/<name>/`` beside a recording: left out of the recording's digest (the first stage stays
+    cached when one is added or changed) and in the key of the stage that declares it."""
+    root = make_project(tmp_path, 3, dag="toy_dag.dag:build_sidecar")
+    rc, m = run(root)
+    assert rc == 0 and counts(m) == {"load": (3, 0), "scale": (3, 0), "offset": (3, 0)}
+    side = root / "recordings/toy/ep001/sidecars/bias"
+    side.mkdir(parents=True)
+    (side / "value.txt").write_text("5")
+    rc = cli_main(["dataset", "--task", "toy", "--root", str(root), "--dry-run"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "load: 0 to compute, 3 cached" in out and "offset: 1 to compute" in out
+    rc, m = run(root)
+    assert counts(m) == {"load": (0, 3), "scale": (0, 3), "offset": (1, 2)}
+    y = store_arrays(root)
+    base = np.load(root / "recordings/toy/ep001/signal.npy") * 2.0
+    np.testing.assert_allclose(y["ep001"]["y"], base + 5.0)
+    (side / "value.txt").write_text("7")
+    rc = cli_main(["dataset", "--task", "toy", "--root", str(root), "--dry-run"])
+    assert "sidecar changed: bias" in capsys.readouterr().out
+    rc, m = run(root)
+    assert counts(m) == {"load": (0, 3), "scale": (0, 3), "offset": (1, 2)}
+    np.testing.assert_allclose(store_arrays(root)["ep001"]["y"], base + 7.0)

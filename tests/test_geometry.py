@@ -70,3 +70,32 @@ def test_se3_inverse_and_interpolation_on_the_group():
 
     with pytest.raises(ValueError, match="outside"):
         se3.interpolate(times, T, np.array([6.5]))
+
+
+def test_tag_pose_through_the_fisheye_recovers_a_known_pose():
+    """A tag's corners projected through the Aria fisheye at a known pose: ``tag_pose`` (rays + PnP) gives the
+    pose back, and so its corners' depths, which the mono-depth calibration fits to."""
+    from geometry.aruco import tag_corners, tag_pose
+
+    cam = rgb_camera(RecordParams())
+    for rot, t in [([170, 10, 30], [0.05, 0.10, 0.55]), ([150, -20, -60], [-0.20, 0.15, 0.70])]:
+        T_cam_tag = se3.make_T(Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), t)
+        uv, vis = cam.project(tag_corners(T_cam_tag, 0.08))
+        assert vis.all()
+        T = tag_pose(uv, cam, 0.08)
+        np.testing.assert_allclose(T[:3, 3], t, atol=1e-6)
+        np.testing.assert_allclose(tag_corners(T, 0.08)[:, 2], tag_corners(T_cam_tag, 0.08)[:, 2], atol=1e-6)
+
+
+def test_depth_map_sampling_is_bilinear_on_pixel_centres():
+    from stages.point_sources import sample_map
+
+    S, W = 64, 256
+    q = (np.arange(S) + 0.5) * (W / S) - 0.5  # image-pixel coordinate of each map pixel's centre
+    depth = 0.5 + 0.001 * q[None, :] + 0.002 * q[:, None]  # a plane in image pixels
+    uv = np.array([[10.3, 20.7], [100.0, 3.0], [200.5, 180.25]])
+    np.testing.assert_allclose(sample_map(depth, uv, W), 0.5 + 0.001 * uv[:, 0] + 0.002 * uv[:, 1], atol=1e-9)
+    assert np.isnan(sample_map(depth, np.array([[-5.0, 10.0], [np.nan, 1.0]]), W)).all()
+    hole = depth.copy()
+    hole[10, 10] = 0.0  # nothing imaged there: no value next to it
+    assert np.isnan(sample_map(hole, np.array([[q[10] + 1.0, q[10] + 1.0]]), W))[0]

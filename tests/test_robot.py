@@ -6,7 +6,8 @@ import numpy as np
 from geometry import se3
 from sim_eval.robot.franka import HOME, JOINT_LIMITS, dh_forward, panda_xml
 from sim_eval.robot.ik import PandaIK
-from sim_eval.robot.phone import PhoneParams, calibrate, marker_png, mujoco_camera_xml, tag_geom_xml
+from sim_eval.robot.phone import PhoneParams, calibrate, mujoco_camera_xml
+from sim_eval.world.aruco import marker_png, tag_geom_xml
 
 
 def _random_q(rng):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -224,3 +225,21 @@ def test_record_command_is_cached_and_deterministic(tmp_path):
         assert (tmp_path / "a/bread/ep0000" / rel).read_bytes() == (tmp_path / "b/bread/ep0000" / rel).read_bytes()
     assert (tmp_path / "a/bread/contact_sheet.png").stat().st_size > 1000
     assert (tmp_path / "a/bread/head_trajectories.png").stat().st_size > 1000
+
+
+def test_two_recorders_of_the_same_task_at_once_both_finish(tmp_path):
+    """Two ``egozero record`` processes on one folder, at once: whichever moves a recording into place
+    second finds it done and counts it cached; both exit 0 and the recording is whole."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "pipeline.cli", "record", "--task", "bread", "--episodes", "1", "--seed", "4",
+           "--root", str(tmp_path), "--scheduler", "sync", "--set", "record.width=128", "--set", "record.fps=5"]
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outs]
+    rec = tmp_path / "recordings/bread/ep0000"
+    assert (rec / "ground_truth/episode.json").exists() and (rec / "sidecars/mono_depth/depth.npz").exists()
+    assert not [p for p in (tmp_path / "recordings/bread/.store").iterdir() if p.name.startswith(".tmp")]

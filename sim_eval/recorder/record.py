@@ -30,6 +30,7 @@ from sim_eval.tasks.base import Layout, Task, WorldState
 
 from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
 from .demo import Demonstrator, Head
+from .mono_depth import MonoSidecarParams, place_tags, sidecar_frames, write_sidecar
 from .scene import bone_poses, build_record_xml, sample_scene
 from .sensors import hand_model_output, mps_hand_tracking, slam_trajectory, visible
 
@@ -190,9 +191,13 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     n_frames = int(np.floor(total * params.fps)) + 1
     t_frames = np.arange(n_frames) / params.fps  # true exposure times (recording clock)
     writer = FrameWriter(out / "rgb", cam.width, cam.height, params.fps, params.jpeg_quality)
+    mono = MonoSidecarParams()
+    depth_frames = frozenset(sidecar_frames(t_frames, [d.t0 for d in demos], params.fps, mono))
     truth = render_frames(task, models, remap, t_frames, hand_state, head_T,
-                          lambda img, t: writer.write(img, int(round((t_dev0 + t - offset) * 1e9))))
+                          lambda img, t: writer.write(img, int(round((t_dev0 + t - offset) * 1e9))), depth_frames)
     writer.close()
+    tags_rgb, tags_depth = tag_shot(task, demos[0], scene, remap, cam, truth, seed, mono)
+    write_sidecar(out, cam, writer.stamps, truth["depth"], tags_rgb, tags_depth, seed, mono)
     kp_cam = [apply(inv(T), st.kp_world[None])[0] for T, st in zip(truth["T_world_cam"], truth["state"])]
     vis = [present and visible(cam, k) for present, k in zip(truth["present"], kp_cam)]
     hm_kp, hm_valid = hand_model_output(rng, kp_cam, vis, truth["demo"], len(demos), params, 1.0 / params.fps)
@@ -238,50 +243,97 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     return {"frames": n_frames, "success": all(d["success"] for d in demos_gt), "demos": len(demos)}
 
 
+def tag_shot(task: Task, dm: "_Demo", scene, remap: "FisheyeRemap", cam: Camera, truth: dict, seed: int,
+             p: MonoSidecarParams) -> tuple[np.ndarray, np.ndarray]:
+    """The mono-depth calibration shot: ArUco tags laid on the table, seen from the first frame's head pose,
+    the objects where they start, no hand. Returns its fisheye RGB (H, W, 3) and z-depth (H, W)."""
+    import mujoco
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7A6]))
+    T0 = truth["T_world_cam"][0]
+    occupied = [T[:2, 3] for T in dm.layout.poses.values()]
+    tags = place_tags(rng, cam, T0, dm.layout.table_height, occupied, p)
+    xml, assets, _ = build_record_xml(task, dm.layout, scene, remap.size, remap.fovy, dm.demo.shape.scale,
+                                      tags=tuple(tags), tag_size_m=p.tag_size_m)
+    m = mujoco.MjModel.from_xml_string(xml, assets=assets)
+    mc = _Mocap(m, mujoco.MjData(m))
+    r = mujoco.Renderer(m, remap.size, remap.size)
+    try:
+        pose_scene(task, mc, truth["state"][0], False, T0)
+        return render_fisheye(r, mc.data, remap), render_fisheye(r, mc.data, remap, depth=True)
+    finally:
+        r.close()
+
+
 def render_frames(task: Task, models: list, remap: "FisheyeRemap", t_frames: np.ndarray, hand_state, head_T,
-                  emit) -> dict[str, list]:
+                  emit, depth_frames: frozenset[int] = frozenset()) -> dict[str, list]:
     """Render the head camera at each time of ``t_frames`` (the scene of the demonstration it falls in),
     passing each fisheye image (H, W, 3) and its time to ``emit``. Returns per frame: the true camera pose,
-    the demonstrator's state, whether the hand is present, and the demonstration index."""
+    the demonstrator's state, whether the hand is present, and the demonstration index; and ``depth``:
+    frame index -> the fisheye z-depth (H, W) metres (0 outside the lens' field), for ``depth_frames``."""
     import mujoco
 
     renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
     mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
     truth: dict[str, list] = {"T_world_cam": [], "state": [], "present": [], "demo": []}
-    for t in t_frames:
+    depth: dict[int, np.ndarray] = {}
+    for k, t in enumerate(t_frames):
         i, st, present = hand_state(t)
         mc, r = mocaps[i], renderers[i]
-        m, d = mc.model, mc.data
         T = head_T(t)
-        for spec in task.objects:
-            mc.set(spec.name, st.poses[spec.name])
-            for part in spec.parts:
-                mc.set(f"{spec.name}_{part.name}",
-                       st.poses[spec.name] @ part.T_object_part(st.joints[f"{spec.name}/{part.name}"]))
-        kp = st.kp_world if present else _hidden_hand(st.kp_world)
-        mids, quats, halves = bone_poses(kp)
-        for b in range(len(mids)):
-            mid = mc.mid[f"bone{b}"]
-            d.mocap_pos[mid], d.mocap_quat[mid] = mids[b], quats[b]
-            m.geom_size[mc.bone_geom[b], 1] = halves[b]
-        palm_T = st.T_world_palm.copy()
-        palm_T[:3, 3] = palm_centre(kp) + palm_T[:3, :3] @ np.array([0, 0, 0.004])
-        mc.set("palm", palm_T)
-        d.mocap_pos[[mc.mid[f"kp{j}"] for j in range(21)]] = kp
-        T_mj = T.copy()
-        T_mj[:3, :3] = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])
-        mc.set("head", T_mj)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)
-        r.update_scene(d, camera="rgb")
-        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-        emit(remap(r.render()), t)
-        for k, v in zip(truth, (T, st, present, i)):
-            truth[k].append(v)
+        pose_scene(task, mc, st, present, T)
+        emit(render_fisheye(r, mc.data, remap), t)
+        if k in depth_frames:
+            depth[k] = render_fisheye(r, mc.data, remap, depth=True)
+        for key, v in zip(truth, (T, st, present, i)):
+            truth[key].append(v)
     for r in renderers:
         r.close()
+    truth["depth"] = depth
     return truth
+
+
+def pose_scene(task: Task, mc: "_Mocap", st, present: bool, T_world_cam: np.ndarray) -> None:
+    """Place the objects, their parts, the hand (under the floor when not ``present``) and the head camera."""
+    import mujoco
+
+    m, d = mc.model, mc.data
+    for spec in task.objects:
+        mc.set(spec.name, st.poses[spec.name])
+        for part in spec.parts:
+            mc.set(f"{spec.name}_{part.name}",
+                   st.poses[spec.name] @ part.T_object_part(st.joints[f"{spec.name}/{part.name}"]))
+    kp = st.kp_world if present else _hidden_hand(st.kp_world)
+    mids, quats, halves = bone_poses(kp)
+    for b in range(len(mids)):
+        mid = mc.mid[f"bone{b}"]
+        d.mocap_pos[mid], d.mocap_quat[mid] = mids[b], quats[b]
+        m.geom_size[mc.bone_geom[b], 1] = halves[b]
+    palm_T = st.T_world_palm.copy()
+    palm_T[:3, 3] = palm_centre(kp) + palm_T[:3, :3] @ np.array([0, 0, 0.004])
+    mc.set("palm", palm_T)
+    d.mocap_pos[[mc.mid[f"kp{j}"] for j in range(21)]] = kp
+    T_mj = T_world_cam.copy()
+    T_mj[:3, :3] = T_world_cam[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    mc.set("head", T_mj)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_camlight(m, d)
+
+
+def render_fisheye(r, data, remap: "FisheyeRemap", depth: bool = False) -> np.ndarray:
+    """The head camera's pinhole render remapped onto the fisheye: RGB (H, W, 3) uint8 or z-depth (H, W)."""
+    import mujoco
+
+    if depth:
+        r.enable_depth_rendering()
+    r.update_scene(data, camera="rgb")
+    r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    img = r.render()
+    if depth:
+        r.disable_depth_rendering()
+        return remap(img.astype(np.float32))
+    return remap(img)
 
 
 # ------------------------------------------------------------------------------------ cached batch
@@ -309,9 +361,11 @@ def _record_task(task: str, ep_seed: int, params: RecordParams, store: str, key:
     try:
         info = record_episode(task, ep_seed, params, tmp)
         os.rename(tmp, final)
-    except FileExistsError:
+    except OSError as e:  # another recorder finished the same key first: rename onto a non-empty folder
         shutil.rmtree(tmp, ignore_errors=True)
-        return {"key": key, "status": "cached"}
+        if (final / "ground_truth/episode.json").exists():
+            return {"key": key, "status": "cached"}
+        raise RuntimeError(f"recording {task} (seed {ep_seed}) could not be moved into {final}: {e}") from e
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -349,18 +403,23 @@ def record(root: Path, task: str, episodes: int, seed: int = 0, params: RecordPa
         ex.close()
     wall = time.perf_counter() - t0
     # the visible set: exactly these episodes
+    wanted = {f"ep{i:04d}" for i, _, _ in jobs}
     for p in folder.iterdir():
-        if p.is_symlink():
-            p.unlink()
-    for i, s, key in jobs:
-        os.symlink(Path(".store") / key, folder / f"ep{i:04d}")
+        if p.is_symlink() and p.name not in wanted:
+            p.unlink(missing_ok=True)
+    for i, s, key in jobs:  # each link replaced atomically: a concurrent recorder sees the old or the new one
+        tmp_link = folder / f".ep{i:04d}.{uuid.uuid4().hex}"
+        os.symlink(Path(".store") / key, tmp_link)
+        os.replace(tmp_link, folder / f"ep{i:04d}")
     out = [{"episode": f"ep{i:04d}", "seed": s, "key": key, **results.get(key, {"status": "cached"})}
            for i, s, key in jobs]
     frames = sum(r.get("frames", 0) for r in out if r["status"] == "recorded")
     summary = {"task": task, "episodes": episodes, "recorded": len(todo), "wall_s": round(wall, 2),
                "frames_recorded": frames, "fps_total": round(frames / wall, 2) if todo and wall > 0 else None,
                "executor": ex.name, "params": dataclasses.asdict(params), "seed": seed}
-    (folder / "record_summary.json").write_text(json.dumps({"summary": summary, "episodes": out}, indent=1))
+    tmp_summary = folder / f".record_summary.{uuid.uuid4().hex}.json"
+    tmp_summary.write_text(json.dumps({"summary": summary, "episodes": out}, indent=1))
+    os.replace(tmp_summary, folder / "record_summary.json")
     if todo:
         from .pictures import contact_sheet, head_trajectories
 

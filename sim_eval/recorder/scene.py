@@ -9,6 +9,7 @@ import numpy as np
 
 from geometry.hands import OPENPOSE_BONES
 from sim_eval.tasks.base import Layout, Task
+from sim_eval.world.aruco import marker_png, tag_geom_xml
 from sim_eval.world.mjcf import NO_CONTACT, distractor_assets, distractor_geoms, geom_xml, quat_wxyz, task_assets, world_xml
 
 
@@ -29,8 +30,10 @@ def sample_scene(rng: np.random.Generator) -> SceneParams:
 
 
 def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_size: int, fovy_deg: float,
-                     hand_scale: float) -> tuple[str, dict[str, bytes], dict]:
-    """MJCF text, its texture assets, and names of the mocap bodies (for the recorder)."""
+                     hand_scale: float, tags: tuple[np.ndarray, ...] = (), tag_size_m: float = 0.08
+                     ) -> tuple[str, dict[str, bytes], dict]:
+    """MJCF text, its texture assets, and names of the mocap bodies (for the recorder). ``tags``: ArUco tags
+    (ids 0, 1, ...) laid at these world poses (T_world_tag), for the mono-depth calibration shot."""
     rng = np.random.default_rng(scene.seed)
     assets, tex_xml, materials = task_assets(task, scene.seed)
     d_assets, d_xml = distractor_assets(scene.seed, scene.n_distractors)
@@ -51,6 +54,11 @@ def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_siz
     # distractors: small boxes and cylinders away from the task objects
     occupied = [(T[0, 3], T[1, 3], 0.12) for T in layout.poses.values()]
     body += distractor_geoms(rng, scene.n_distractors, h, occupied, (-0.3, 0.3), 0.045, 0.6, NO_CONTACT)
+    for i, T in enumerate(tags):
+        a, g = tag_geom_xml(T, tag_size_m, name=f"aruco{i}")
+        tex_xml.append(a)
+        body.append(g)
+        assets[f"aruco{i}.png"] = marker_png(i)
     # the hand: one capsule per bone, and 21 keypoint sites
     skin = " ".join(f"{v:.3f}" for v in scene.skin_rgba)
     for b, (i, j) in enumerate(OPENPOSE_BONES):

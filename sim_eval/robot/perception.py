@@ -129,16 +129,16 @@ def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.nd
 def mono_depth_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path, prompt: str | None,
                       T_cam_tags: list[np.ndarray], seed: int) -> PhonePoints:
     """The ablation: the labels' pixels (same correspondence) unprojected with a *simulated monocular* depth
-    (stages.point_sources: the rendered depth warped by a smooth field, an unknown scale and shift), calibrated
+    (sim_eval.world.mono_depth: the rendered depth warped by a smooth field, an unknown scale and shift), calibrated
     by an affine fit to the depths of the ArUco tags' corners (known from the calibration)."""
-    from stages.point_sources import MonoDepthParams, simulate_mono_depth
+    from sim_eval.world.mono_depth import MonoDepthModel, simulate_mono_depth
 
     pts = correspondence_points(rgb, depth, camera, labels_file, prompt)
     corners = np.concatenate(T_cam_tags)  # (K, 3) tag corners in the phone frame
     uv_t, vis = camera.project(corners)
     z_true = depth_at(depth, pts.uv)
     z, _ = simulate_mono_depth(z_true, pts.uv, corners[vis, 2], uv_t[vis], camera.width,
-                               np.random.default_rng(seed), MonoDepthParams())
+                               np.random.default_rng(seed), MonoDepthModel())
     rays = camera.unproject(np.nan_to_num(pts.uv))
     pts.points_cam = rays / rays[:, 2:3] * z[:, None]
     return pts

@@ -11,9 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry import se3
+from geometry.aruco import detect_corners, tag_corners
 from geometry.camera import Camera, pinhole
-
-ARUCO_DICT = "DICT_4X4_50"
 
 
 @dataclass(frozen=True)
@@ -69,56 +68,12 @@ def sensor_images(rgb: np.ndarray, depth: np.ndarray, p: PhoneParams, rng: np.ra
     return img, up
 
 
-def marker_png(marker_id: int = 0, pixels: int = 480, border_bits: int = 1) -> bytes:
-    """The tag as a PNG with a white margin (MuJoCo texture)."""
-    import cv2
-
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICT))
-    img = cv2.aruco.generateImageMarker(d, marker_id, pixels, borderBits=border_bits)
-    img = cv2.copyMakeBorder(img, pixels // 6, pixels // 6, pixels // 6, pixels // 6, cv2.BORDER_CONSTANT, value=255)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-    return buf.tobytes()
-
-
-def tag_geom_xml(T_robot_tag: np.ndarray, size_m: float, name: str = "aruco0") -> tuple[str, str]:
-    """(asset xml, geom xml) of a thin box showing the tag, centred on T_robot_tag (tag's z = its normal).
-    ``size_m`` is the black square's side; the texture's white margin makes the box 4/3 of it."""
-    from scipy.spatial.transform import Rotation
-
-    half = size_m * (4.0 / 3.0) / 2
-    x, y, z, w = Rotation.from_matrix(T_robot_tag[:3, :3]).as_quat()
-    p = T_robot_tag[:3, 3]
-    asset = (f'<texture name="tex_{name}" type="2d" file="{name}.png"/>'
-             f'<material name="mat_{name}" texture="tex_{name}" texuniform="false" specular="0" shininess="0"/>')
-    geom = (f'<geom name="{name}" type="box" size="{half} {half} 0.0005" pos="{p[0]} {p[1]} {p[2]}" '
-            f'quat="{w} {x} {y} {z}" material="mat_{name}" contype="0" conaffinity="0"/>')
-    return asset, geom
-
-
 def mujoco_camera_xml(T_robot_cam: np.ndarray, p: PhoneParams, name: str = "phone") -> str:
     """A MuJoCo camera at an OpenCV pose (x right, y down, z forward)."""
     R = T_robot_cam[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # MuJoCo cameras look along -z, y up
     pos = T_robot_cam[:3, 3]
     xy = " ".join(f"{v:.9f}" for v in np.concatenate([R[:, 0], R[:, 1]]))
     return f'<camera name="{name}" pos="{pos[0]} {pos[1]} {pos[2]}" xyaxes="{xy}" fovy="{p.fovy_deg}"/>'
-
-
-def detect_corners(image_rgb: np.ndarray) -> dict[int, np.ndarray]:
-    """Every tag of the dictionary in the image: id -> its 4 corners (4, 2), sub-pixel refined."""
-    import cv2
-
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICT))
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    corners, ids, _ = cv2.aruco.ArucoDetector(d, params).detectMarkers(
-        cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2GRAY))
-    return {} if ids is None else {int(i): c[0].astype(np.float64) for i, c in zip(ids.ravel(), corners)}
-
-
-def tag_corners(T_robot_tag: np.ndarray, size_m: float) -> np.ndarray:
-    """The 4 corners (4, 3) of a tag in the robot frame, in ArUco's order (top-left first, clockwise)."""
-    h = size_m / 2
-    return se3.apply(T_robot_tag, np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)[None])[0]
 
 
 def calibrate(image_rgb: np.ndarray, camera: Camera, tags: dict[int, np.ndarray], size_m: float) -> np.ndarray:

@@ -140,7 +140,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         pts = correspondence_points(rgb, depth, cam, labels_file, prompt)
     elif p.points == "mono_depth":
         from .perception import mono_depth_points
-        from .phone import tag_corners
+        from geometry.aruco import tag_corners
 
         T_cam_base = se3.inv(T_base_cam)
         tags = [se3.apply(T_cam_base, tag_corners(T, TAG_SIZE_M)[None])[0]

@@ -15,10 +15,12 @@ from geometry import se3
 
 from sim_eval.tasks import get_task
 from sim_eval.tasks.base import Layout, Task, WorldState
+from sim_eval.world.aruco import marker_png, tag_geom_xml
 from sim_eval.world.mjcf import distractor_assets, distractor_geoms, geom_xml, pose_attr, task_assets, world_xml
 
 from .franka import FINGER_MAX, HOME, panda_actuators, panda_body
-from .phone import PhoneParams, marker_png, mujoco_camera_xml, tag_geom_xml
+from .phone import PhoneParams, mujoco_camera_xml
+
 # tags flat on the table, at (x, y) of the table (world) frame; their size is the black square's side. Their
 # poses in the robot frame are what a person measures once when setting up (here: exact).
 # They lie beyond every object's reach (the layouts keep objects within |y| < 0.36 m) and in the phone's view;

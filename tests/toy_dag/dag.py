@@ -16,3 +16,13 @@ def publish(path, entries, task_level, attrs):
 
 def build() -> Dag:
     return Dag(stages=[load, scale, smooth, stats, finish], publish=publish)
+
+
+def build_sidecar() -> Dag:
+    """load -> scale -> offset (reads the sidecar ``bias``)."""
+    from .offset import offset
+
+    def publish_offset(path, entries, task_level, attrs):
+        write_store(path, {e: ({"y": es["offset"]["y"]}, {}) for e, es in entries.items()}, attrs)
+
+    return Dag(stages=[load, scale, offset], publish=publish_offset)

@@ -9,6 +9,7 @@ episodes that actually reached them).
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import time
@@ -24,7 +25,7 @@ from tqdm import tqdm
 from .cache import CacheStore, CorruptEntry
 from .executors import LazyExecutor
 from .hashing import canonical_json, file_digest, hash_parts
-from .sources import DigestMemo, discover_folders
+from .sources import DigestMemo, discover_folders, sidecar_digests
 from .stage import TASK_LEVEL, Dag, EpisodeSource, Inputs, Output, Stage, make_params
 
 
@@ -219,6 +220,9 @@ class Runner:
         disc = self.dag.discover or discover_folders
         root = next(st for st in self.dag.stages if not st.upstream)
         srcs = disc(self.cfg.recordings, memo, self.info[root.name].params)
+        if any(st.sidecars for st in self.dag.stages):  # the digests of what sits beside each recording
+            srcs = [dataclasses.replace(s, sidecars=sidecar_digests(Path(s.path), memo)) if Path(s.path).is_dir()
+                    else s for s in srcs]
         memo.save()
         if self.cfg.episodes is not None:
             srcs = srcs[: self.cfg.episodes]

@@ -95,6 +95,5 @@ def discover_folders(recordings: str, memo: DigestMemo | None = None, params=Non
     memo = memo or DigestMemo(None)
     out = []
     for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
-        out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo),
-                                 sidecars=sidecar_digests(d, memo)))
+        out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo)))
     return out

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from geometry import se3
-from pipeline.sources import DigestMemo, folder_digest, sidecar_digests
+from pipeline.sources import DigestMemo, folder_digest
 from pipeline.stage import EpisodeSource, Output, stage
 
 from .aria_reader import (RecordingError, read_calibration, read_frames, read_hand_confidence, read_hand_model,
@@ -74,23 +74,18 @@ def discover(recordings: str, memo: DigestMemo, params: IngestParams | None = No
         except (OSError, FileNotFoundError) as e:
             digest = f"unreadable:{e}"
         try:
-            sidecars = sidecar_digests(d, memo)
-        except OSError:
-            sidecars = ()
-        try:
             t, c = read_hand_confidence(d, p.hand)
             segs = segments(t, c, p)
             if not segs:
                 raise RecordingError(d, f"no demonstration: the {p.hand} hand is never seen for "
                                         f">= {p.segment_min_s} s with confidence > {p.segment_confidence}")
         except (RecordingError, OSError, ValueError) as e:
-            out.append(EpisodeSource(d.name, str(d.resolve()), digest, {"error": str(e)}, sidecars))
+            out.append(EpisodeSource(d.name, str(d.resolve()), digest, {"error": str(e)}))
             continue
         for k, (a, b) in enumerate(segs):
             eid = d.name if len(segs) == 1 else f"{d.name}-s{k}"
             out.append(EpisodeSource(eid, str(d.resolve()), digest,
-                                     {"index": k, "start_ns": int(round(a * 1e9)), "end_ns": int(round(b * 1e9))},
-                                     sidecars))
+                                     {"index": k, "start_ns": int(round(a * 1e9)), "end_ns": int(round(b * 1e9))}))
     return out
 
 

@@ -166,3 +166,30 @@ def test_the_robot_copying_the_true_human_fingertips_succeeds():
     r = run_episode("bread", 0, p, lambda s: ReplayActor(act, np.eye(4), "bread"),
                     ROOT / "datasets/bread/labels.json", layout=layout)
     assert r["success"], r["reason"]
+
+
+def test_replay_waits_for_the_arm_then_moves_on():
+    """The replay's retiming: while the TCP is farther than the tolerance from the last command, that command
+    is repeated (at most ``max_wait_steps`` times); once the arm is there the next action is taken."""
+    from types import SimpleNamespace
+
+    from sim_eval.robot.replay import ReplayActor
+
+    acts = np.zeros((3, 7))
+    acts[:, 0] = [0.40, 0.45, 0.50]  # the thumb moves along x; the index 4 cm beside it; open
+    acts[:, 3] = acts[:, 0]
+    acts[:, 4] = 0.04
+    acts[:, 2] = acts[:, 5] = 0.05
+    acts[:, 6] = -1.0
+    a = ReplayActor(acts, np.eye(4), "bread", advance_tol_m=0.008, max_wait_steps=2)
+    a.reset(SimpleNamespace(T_world_base=np.eye(4), table_z_base=0.0))
+    T0, _ = a.act()
+    far = T0.copy()
+    far[0, 3] -= 0.05
+    a.observe(far)  # the arm 5 cm short: the same command, twice, then on regardless
+    assert np.array_equal(a.act()[0], T0) and np.array_equal(a.act()[0], T0)
+    T1, _ = a.act()
+    assert np.isclose(T1[0, 3] - T0[0, 3], 0.05)
+    a.observe(T1)  # there: the next action at once
+    assert np.isclose(a.act()[0][0, 3] - T1[0, 3], 0.05)
+    assert a.horizon() == 3 * 3 + 10

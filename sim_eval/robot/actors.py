@@ -14,7 +14,7 @@ import numpy as np
 from geometry import se3
 from sim_eval.tasks import get_task
 
-from .control import tcp_from_action
+from .control import Retargeter, tcp_from_action
 from .perception import PhonePoints
 from .scene import RobotScene
 
@@ -91,14 +91,12 @@ class PolicyActor:
         self.obs = obs
         R_world_cam = (obs.T_world_base @ obs.T_base_cam)[:3, :3]  # the base stands upright: gravity is -z world
         self.agent.reset(obs.points.points_cam, obs.start_action_cam, R_world_cam.T @ np.array([0.0, 0.0, -1.0]))
-        self.R_prev, self.closed_prev = None, False
+        self.retarget = Retargeter(self.spec, obs.table_z_base)
 
     def act(self) -> tuple[np.ndarray, bool]:
         a = self.agent.step()
         tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
-        T_base_tcp, closed = tcp_from_action(np.concatenate([tips[0], tips[1], a[6:7]]), self.spec, self.R_prev,
-                                             self.obs.table_z_base, self.closed_prev)
-        self.R_prev, self.closed_prev = T_base_tcp[:3, :3], closed
+        T_base_tcp, closed = self.retarget(np.concatenate([tips[0], tips[1], a[6:7]]))
         return self.obs.T_world_base @ T_base_tcp, closed
 
 
@@ -133,7 +131,7 @@ class VisionActor(PolicyActor):
 
         self.obs = obs
         self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
-        self.R_prev, self.closed_prev = None, False
+        self.retarget = Retargeter(self.spec, obs.table_z_base)
 
 
 class AffordanceActor(_ScriptedActor):

@@ -78,6 +78,22 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     return se3.make_T(R, p), bool(action_base[6] > 0)
 
 
+class Retargeter:
+    """A stream of actions (7,) in the base frame -> TCP commands (``tcp_from_action``), carrying the last
+    command's orientation and gripper for the wrist's continuity."""
+
+    def __init__(self, spec: GraspSpec, table_z: float = 0.0):
+        self.spec, self.table_z = spec, table_z
+        self.R_prev: np.ndarray | None = None
+        self.closed_prev = False
+
+    def __call__(self, action_base: np.ndarray) -> tuple[np.ndarray, bool]:
+        T, closed = tcp_from_action(np.asarray(action_base, float), self.spec, self.R_prev, self.table_z,
+                                    self.closed_prev)
+        self.R_prev, self.closed_prev = T[:3, :3], closed
+        return T, closed
+
+
 @dataclass(frozen=True)
 class ControlParams:
     control_hz: float = 10.0

@@ -191,6 +191,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     first_grasp = None  # the command and the moved object where the gripper first closes
     for step in range(horizon):
         tc = time.perf_counter()
+        if hasattr(actor, "observe"):
+            actor.observe(scene.T_world_tcp())
         T_cmd, closed = actor.act()
         if not np.all(np.isfinite(T_cmd)):
             break

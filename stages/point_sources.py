@@ -133,7 +133,9 @@ def _truth(ing, co, max_dt: float):
 def mono_depth(inputs, params: MonoDepthParams) -> Output:
     ing, tr = inputs["ingest"], inputs["tracking"]
     camera = Camera.from_dict(ing.attrs["camera"])
-    arrays, tags_rgb, size = read_sidecar(Path(ing.attrs["recording_path"]))
+    # the recording as discovered now: the ingest entry may be shared with an identical recording elsewhere
+    rec = Path(inputs.source.path) if inputs.source is not None else Path(ing.attrs["recording_path"])
+    arrays, tags_rgb, size = read_sidecar(rec)
     try:
         alpha, beta, info = calibrate_tags(tags_rgb, arrays["tags_estimate"], camera, size, params)
     except ValueError as e:

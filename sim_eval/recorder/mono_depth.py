@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from geometry import se3
-from geometry.aruco import ARUCO_DICT
+from geometry.aruco import ARUCO_DICT, tag_corners
 from geometry.camera import Camera
 from sim_eval.world.mono_depth import MonoDepthModel, SceneBias, estimate_map
 
@@ -56,7 +56,6 @@ def place_tags(rng: np.random.Generator, cam: Camera, T_world_cam: np.ndarray, t
     them whole, clear of the objects and of each other: rays through random pixels of the image's central
     part meet the table plane there."""
     tags: list[np.ndarray] = []
-    h = p.tag_size_m / 2
     for _ in range(tries):
         if len(tags) == p.n_tags:
             break
@@ -76,8 +75,7 @@ def place_tags(rng: np.random.Generator, cam: Camera, T_world_cam: np.ndarray, t
         yaw = rng.uniform(-np.pi, np.pi)
         R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
         T = se3.make_T(R, c)
-        corners = se3.apply(T, np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)[None])[0]
-        _, vis = cam.project(se3.apply(se3.inv(T_world_cam), corners[None])[0])
+        _, vis = cam.project(tag_corners(se3.inv(T_world_cam) @ T, p.tag_size_m))
         if vis.all():
             tags.append(T)
     return tags

@@ -14,7 +14,7 @@ import numpy as np
 from geometry import se3
 from sim_eval.tasks import get_task
 
-from .control import Retargeter, tcp_from_action
+from .control import ControlParams, Pacer, Retargeter, tcp_from_action
 from .perception import PhonePoints
 from .scene import RobotScene
 
@@ -77,27 +77,53 @@ class OracleActor(_ScriptedActor):
 
 
 class PolicyActor:
-    """A point policy, closed-loop: object points and actions in the phone frame."""
+    """A point policy, closed-loop: object points and actions in the phone frame. Its actions are paced to
+    the arm (``control.Pacer``): the task's ``horizon_steps`` policy steps, each taken once the arm has
+    reached the last one (or waited ``max_wait_steps``)."""
 
     name = "policy"
 
-    def __init__(self, policy, task: str):
+    def __init__(self, policy, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
 
         self.agent = Agent(policy)
         self.spec = get_task(task).grasp
+        self.steps = get_task(task).horizon_steps
+        c = control or ControlParams()
+        self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
 
     def reset(self, obs: Observation) -> None:
         self.obs = obs
         R_world_cam = (obs.T_world_base @ obs.T_base_cam)[:3, :3]  # the base stands upright: gravity is -z world
         self.agent.reset(obs.points.points_cam, obs.start_action_cam, R_world_cam.T @ np.array([0.0, 0.0, -1.0]))
-        self.retarget = Retargeter(self.spec, obs.table_z_base)
+        self._reset_common()
+
+    def _reset_common(self) -> None:
+        self.retarget = Retargeter(self.spec, self.obs.table_z_base)
+        self.pacer.reset()
+        self.taken, self.done = 0, False
+
+    def observe(self, T_world_tcp: np.ndarray) -> None:
+        self.pacer.observe(T_world_tcp)
 
     def act(self) -> tuple[np.ndarray, bool]:
+        if self.pacer.hold():
+            return self.pacer.last
+        if self.taken >= self.steps:  # the last action reached (or waited for): done
+            self.done = True
+            return self.pacer.last
         a = self.agent.step()
+        self.taken += 1
         tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
         T_base_tcp, closed = self.retarget(np.concatenate([tips[0], tips[1], a[6:7]]))
-        return self.obs.T_world_base @ T_base_tcp, closed
+        return self.pacer.sent((self.obs.T_world_base @ T_base_tcp, closed))
+
+    def finished(self) -> bool:
+        """Every policy step taken and the last one reached (the rollout then lets the scene settle)."""
+        return self.done
+
+    def horizon(self) -> int:
+        return (self.pacer.max_wait_steps + 1) * (self.steps + 1)  # a bound: each step, however long it waits
 
 
 class _ImageAct:
@@ -119,11 +145,14 @@ class VisionActor(PolicyActor):
 
     name = "vision"
 
-    def __init__(self, model, task: str):
+    def __init__(self, model, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
 
         self.agent = Agent(_ImageAct(model))
         self.spec = get_task(task).grasp
+        self.steps = get_task(task).horizon_steps
+        c = control or ControlParams()
+        self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
         self.image_size = model.image
 
     def reset(self, obs: Observation) -> None:
@@ -131,7 +160,7 @@ class VisionActor(PolicyActor):
 
         self.obs = obs
         self.agent.reset(prepare_image(obs.rgb, self.image_size), obs.start_action_cam)
-        self.retarget = Retargeter(self.spec, obs.table_z_base)
+        self._reset_common()
 
 
 class AffordanceActor(_ScriptedActor):

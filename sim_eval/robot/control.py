@@ -99,6 +99,44 @@ class ControlParams:
     control_hz: float = 10.0
     ik_iterations: int = 40
     gripper_wait_s: float = 0.6  # a change of the gripper command blocks the arm this long (fingers travel)
+    # pacing (``Pacer``): an actor takes its next action once the TCP is within ``advance_tol_m`` of the last
+    # command, or after ``max_wait_steps`` control steps; max_wait_steps = 0: one action per control step
+    advance_tol_m: float = 0.008
+    max_wait_steps: int = 10
+
+
+class Pacer:
+    """Retimes a stream of commands to the arm: ``hold()`` is True while the TCP (``observe``) is more than
+    ``advance_tol_m`` from the last command and fewer than ``max_wait_steps`` control steps were waited; the
+    actor then repeats its last command instead of taking the next action. A person's hand moves faster than
+    the arm follows under load: at one action per control step the command ran up to 15 cm ahead of the arm
+    while it pulled the oven door, the bar slipped from the gripper and the door stayed part way open. This is
+    how a blocking position command executes on a real arm (the next goal once the last is reached)."""
+
+    def __init__(self, advance_tol_m: float = 0.008, max_wait_steps: int = 10):
+        self.advance_tol_m, self.max_wait_steps = advance_tol_m, max_wait_steps
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: tuple[np.ndarray, bool] | None = None
+        self.waited = 0
+        self.T_world_tcp: np.ndarray | None = None
+
+    def observe(self, T_world_tcp: np.ndarray) -> None:
+        """The TCP where the arm is now (the rollout calls this before each ``act``)."""
+        self.T_world_tcp = T_world_tcp
+
+    def hold(self) -> bool:
+        if self.last is not None and self.T_world_tcp is not None and self.waited < self.max_wait_steps:
+            if float(np.linalg.norm(self.T_world_tcp[:3, 3] - self.last[0][:3, 3])) > self.advance_tol_m:
+                self.waited += 1
+                return True
+        self.waited = 0
+        return False
+
+    def sent(self, cmd: tuple[np.ndarray, bool]) -> tuple[np.ndarray, bool]:
+        self.last = cmd
+        return cmd
 
 
 class Controller:

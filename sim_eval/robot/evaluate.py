@@ -63,7 +63,7 @@ class ActorSpec:
 
             torch.set_num_threads(1)
             policy = Policy.load(Path(self.run_dir))
-            return lambda scene, p: PolicyActor(policy, task)
+            return lambda scene, p: PolicyActor(policy, task, p.control)
         if self.kind == "affordance":
             import torch
 
@@ -83,7 +83,7 @@ class ActorSpec:
 
             torch.set_num_threads(1)
             model = load_vision(Path(self.run_dir))
-            return lambda scene, p: VisionActor(model, task)
+            return lambda scene, p: VisionActor(model, task, p.control)
         raise ValueError(f"unknown actor {self.kind!r}: policy, affordance, vision or oracle")
 
 

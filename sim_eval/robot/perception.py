@@ -44,18 +44,25 @@ class PhonePoints:
     groups: dict  # per group diagnostics of the matcher
 
 
-def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 1) -> np.ndarray:
-    """The nearest valid depth (N,) around each pixel (the minimum in a (2 win + 1)^2 window: a point on an
-    object's edge takes the object, not the table behind it); NaN where the window holds no reading."""
+def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 3, front_quantile: float = 10.0,
+             front_gap_m: float = 0.02) -> np.ndarray:
+    """The depth (N,) of the nearest surface around each pixel: in a (2 win + 1)^2 window, the median of the
+    valid readings within ``front_gap_m`` of their ``front_quantile`` percentile. A point on an object's edge
+    takes the object, not the table behind it (the window's near cluster), and the median leaves the LiDAR's
+    noise unbiased (a plain window minimum reads about one noise sigma too near). NaN where the window holds no
+    reading. Chosen on the dev split's phone frames (depth at the true pixels, 45 scenes, median |error|):
+    bread 5.9 -> 4.4 mm, oven 7.5 -> 4.2 mm, fruit 14.7 -> 5.8 mm against the 3x3 minimum."""
     H, W = depth.shape
     out = np.full(len(uv), np.nan)
     for k, (u, v) in enumerate(np.asarray(uv)):
         if not np.all(np.isfinite([u, v])):
             continue
         x, y = int(round(u)), int(round(v))
-        patch = depth[max(0, y - win):min(H, y + win + 1), max(0, x - win):min(W, x + win + 1)]
-        if patch.size and np.isfinite(patch).any():
-            out[k] = float(np.nanmin(patch))
+        patch = depth[max(0, y - win):min(H, y + win + 1), max(0, x - win):min(W, x + win + 1)].ravel()
+        patch = patch[np.isfinite(patch)]
+        if patch.size:
+            near = np.percentile(patch, front_quantile)
+            out[k] = float(np.median(patch[patch <= near + front_gap_m]))
     return out
 
 

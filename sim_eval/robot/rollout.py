@@ -193,6 +193,8 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
         tc = time.perf_counter()
         if hasattr(actor, "observe"):
             actor.observe(scene.T_world_tcp())
+        if getattr(actor, "finished", lambda: False)():
+            break
         T_cmd, closed = actor.act()
         if not np.all(np.isfinite(T_cmd)):
             break

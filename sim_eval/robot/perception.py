@@ -98,15 +98,52 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
 def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
     """``pts`` with each object's unplaced or disagreeing points put back by its mean shape, learnt from the
     dataset store's source demonstrations (``stages.shapes``); ``groups["shapes"]`` lists the points so
-    replaced."""
+    replaced and the objects whose shape no consistent subset of their points fits (``unfitted``)."""
     from stages.shapes import complete
 
     if not Path(store_path).exists():  # an oracle's evaluation before any dataset: nothing to learn shapes from
         return PhonePoints(pts.points_cam, pts.names, pts.uv, pts.confidence,
-                           {**pts.groups, "shapes": {"replaced": [], "skipped": f"no store {store_path}"}})
-    done, replaced, _ = complete(pts.points_cam, pts.confidence, store_shapes(str(store_path), tuple(pts.names)))
-    groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r]}}
+                           {**pts.groups, "shapes": {"replaced": [], "unfitted": [], "skipped": f"no store {store_path}"}})
+    shapes = store_shapes(str(store_path), tuple(pts.names))
+    done, replaced, residual = complete(pts.points_cam, pts.confidence, shapes)
+    unfitted = [o for o, sh in shapes.items() if not np.isfinite(residual[sh.indices]).any()]
+    groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r], "unfitted": unfitted}}
     return PhonePoints(done, pts.names, pts.uv, pts.confidence, groups)
+
+
+@dataclass(frozen=True)
+class CheckParams:
+    """What the robot knows besides the image, used to refuse object points that cannot be right (the
+    episode then records "perception failed" and the arm does not move): every labelled group found; every
+    point within ``max_reach_m`` of the base's vertical axis (the Panda reaches 0.855 m; an object's far side a
+    little more), no lower than ``min_height_m`` under the table top and no higher than ``max_height_m`` over it
+    (the ArUco calibration gives the table plane). Chosen on the dev split: the scenes so refused had points
+    0.4-1.4 m off (a group matched on the wall behind the table); refusing scenes whose objects fit no
+    consistent mean shape too was tried and dropped: it refused 5 of 45 scenes whose points were 1-5 cm off,
+    4 of which the policy then succeeded on."""
+
+    enabled: bool = True
+    max_reach_m: float = 1.2
+    min_height_m: float = -0.05
+    max_height_m: float = 0.6
+
+
+def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float = 0.0,
+                 p: CheckParams | None = None) -> list[str]:
+    """The reasons (empty: none) why the object points ``pts`` (phone frame) cannot be where the scene is."""
+    p = p or CheckParams()
+    why = [f"group {g} not found" for g, d in pts.groups.items() if isinstance(d, dict) and "confidence" in d
+           and not d["confidence"] > 0]
+    if not np.isfinite(pts.points_cam).all():
+        why.append("points without depth: " + ", ".join(n for n, q in zip(pts.names, pts.points_cam) if not np.isfinite(q).all()))
+    P = se3.apply(T_base_cam, np.nan_to_num(pts.points_cam)[None])[0]
+    for n, q in zip(pts.names, P):
+        h = q[2] - table_z_base
+        if np.hypot(q[0], q[1]) > p.max_reach_m:
+            why.append(f"{n} out of reach ({np.hypot(q[0], q[1]):.2f} m from the base)")
+        elif not p.min_height_m <= h <= p.max_height_m:
+            why.append(f"{n} {h:+.2f} m from the table top")
+    return why
 
 
 @lru_cache(maxsize=4)

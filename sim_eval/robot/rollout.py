@@ -26,7 +26,7 @@ from sim_eval.tasks import get_task
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import PhonePoints, complete_points, correspondence_points, privileged_points, render_phone
+from .perception import CheckParams, PhonePoints, check_points, complete_points, correspondence_points, privileged_points, render_phone
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
@@ -47,6 +47,7 @@ class EvalParams:
     points: str = "correspondence"  # correspondence | mono_depth | privileged
     instances: str = "standard"  # standard | novel: objects whose looks and sizes no demonstration had
     shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
+    check: CheckParams = field(default_factory=CheckParams)  # refuse points that cannot be right (perception failed)
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -150,6 +151,8 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
     if p.shapes and p.points != "privileged":
         pts = complete_points(pts, labels_file.parent / "dataset.zarr")
+    if p.check.enabled and p.points != "privileged":
+        pts.groups["perception_failed"] = check_points(pts, T_base_cam, 0.0, p.check)
     return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam, scene.T_world_tcp())
 
 
@@ -172,7 +175,13 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
              "rotation_deg": se3.rot_angle_deg(T_world_cam_est[:3, :3].T @ T_world_cam_true[:3, :3])}
     true_pts = privileged_points(scene, T_world_cam_true, obs.points.names)
     point_err = 1000 * np.linalg.norm(obs.points.points_cam - true_pts, axis=1)
-    actor = actor_factory(scene)
+    failed = obs.points.groups.get("perception_failed") or []
+    if failed:  # the robot is not sent to a place its points cannot be: it stays where it starts
+        from .actors import NoopActor
+
+        actor = NoopActor(scene, p.control.control_hz)
+    else:
+        actor = actor_factory(scene)
     actor.reset(obs)
     horizon = p.horizon_steps or (actor.horizon() if hasattr(actor, "horizon") else scene.task.horizon_steps)
     frames = []
@@ -222,7 +231,9 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     for _ in range(int(p.settle_s / scene.model.opt.timestep)):
         mujoco.mj_step(scene.model, scene.data)
     ok, reason = scene.success(gripper_closed=ctrl.closed)
-    if ok:
+    if failed:
+        phase = "perception failed (the arm stayed still)"
+    elif ok:
         phase = "success"
     elif ctrl.closed:
         phase = "held, never released"
@@ -245,6 +256,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "point_error_mm_median": float(np.nanmedian(point_err)),
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "points_replaced": obs.points.groups.get("shapes", {}).get("replaced", []),
+            "perception_failed": failed,
             "table_height": scene.layout.table_height, "target": scene.layout.target, "split": p.split,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,
             "gripper_closed_path": closed_path, "object_path": object_path or None, "first_grasp": first_grasp}

@@ -193,3 +193,78 @@ def test_replay_waits_for_the_arm_then_moves_on():
     a.observe(T1)  # there: the next action at once
     assert np.isclose(a.act()[0][0, 3] - T1[0, 3], 0.05)
     assert a.horizon() == 3 * 3 + 10
+
+
+def test_the_policy_actor_is_paced_to_the_arm_and_stops_after_its_steps():
+    """The policy's actions are paced like the replay's: while the arm is short of the last command the same
+    command is repeated (no policy step is taken, its history does not run ahead), and the rollout ends once
+    every policy step was taken and the last one reached."""
+    from types import SimpleNamespace
+
+    from sim_eval.robot.actors import PolicyActor
+    from sim_eval.robot.control import ControlParams
+
+    class Walk:  # a policy whose every chunk steps the tips 5 cm along x from its last history entry
+        cfg = SimpleNamespace(history=2, chunk=1, orient="camera")
+
+        def act(self, points, history):
+            a = history[-1].copy()
+            a[0] += 0.05
+            a[3] += 0.05
+            return a[None]
+
+    actor = PolicyActor(Walk(), "bread", ControlParams(advance_tol_m=0.008, max_wait_steps=3))
+    actor.steps = 2
+    start = np.array([0.4, 0.0, 0.05, 0.4, 0.04, 0.05, -1.0])
+    actor.reset(SimpleNamespace(T_world_base=np.eye(4), T_base_cam=np.eye(4), table_z_base=0.0,
+                                points=SimpleNamespace(points_cam=np.zeros((3, 3))), start_action_cam=start))
+    T0, _ = actor.act()
+    assert np.isclose(T0[0, 3], 0.45, atol=1e-6) and actor.taken == 1
+    far = T0.copy()
+    far[0, 3] -= 0.05
+    actor.observe(far)  # 5 cm short: held three times, then on regardless
+    assert all(np.array_equal(actor.act()[0], T0) for _ in range(3)) and actor.taken == 1
+    T1, _ = actor.act()
+    assert np.isclose(T1[0, 3], 0.50, atol=1e-6) and actor.taken == 2 and not actor.finished()
+    actor.observe(T1)  # the last step reached: done
+    actor.act()
+    assert actor.finished()
+    assert actor.horizon() == 4 * 3
+
+
+def test_phone_depth_takes_the_near_surface_unbiased():
+    """depth_at on a synthetic LiDAR frame: an object 0.6 m away in front of a wall at 1.4 m. A pixel on the
+    object's edge reads the object, not the wall; with noise the estimate stays unbiased (a window minimum
+    reads ~1 sigma too near)."""
+    from sim_eval.robot.perception import depth_at
+
+    rng = np.random.default_rng(0)
+    depth = np.full((120, 160), 1.4)
+    depth[40:80, 40:80] = 0.6
+    uv = np.array([[40.0, 60.0], [79.0, 50.0], [60.0, 60.0], [120.0, 60.0]])  # two edges, inside, the wall
+    assert np.allclose(depth_at(depth, uv), [0.6, 0.6, 0.6, 1.4])
+    sigma = 0.005
+    errs, errs_min = [], []
+    for _ in range(50):
+        noisy = depth + rng.normal(0, sigma, depth.shape)
+        errs.append(depth_at(noisy, uv[2:3])[0] - 0.6)
+        errs_min.append(noisy[57:64, 57:64].min() - 0.6)
+    assert abs(np.mean(errs)) < 0.3 * sigma < abs(np.mean(errs_min))
+    assert np.isnan(depth_at(np.full((10, 10), np.nan), np.array([[5.0, 5.0]]))[0])
+
+
+def test_points_that_cannot_be_right_are_refused():
+    """check_points: points on the table in reach pass; a group not found, a point 2 m from the base or
+    20 cm under the table top each give a reason."""
+    from sim_eval.robot.perception import PhonePoints, check_points
+
+    good = np.array([[0.5, 0.0, 0.02], [0.55, 0.1, 0.05], [0.45, -0.1, 0.0]])  # base frame = phone frame here
+    groups = {"plate": {"how": "sift", "confidence": 0.9}}
+    assert check_points(PhonePoints(good, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3), groups),
+                        np.eye(4)) == []
+    bad = good.copy()
+    bad[1] = [2.0, 0.0, 0.05]
+    bad[2] = [0.5, 0.0, -0.20]
+    why = check_points(PhonePoints(bad, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3),
+                                   {"plate": {"how": "", "confidence": 0.0}}), np.eye(4))
+    assert len(why) == 3 and "not found" in why[0] and "out of reach" in why[1] and "table top" in why[2]

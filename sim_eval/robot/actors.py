@@ -82,6 +82,7 @@ class PolicyActor:
     reached the last one (or waited ``max_wait_steps``)."""
 
     name = "policy"
+    uses_points = True  # refused (the arm stays still) where perception failed
 
     def __init__(self, policy, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
@@ -144,6 +145,7 @@ class VisionActor(PolicyActor):
     """The image baseline: the first phone frame in place of the object points; the rest as the policy."""
 
     name = "vision"
+    uses_points = False  # the image alone
 
     def __init__(self, model, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
@@ -168,6 +170,7 @@ class AffordanceActor(_ScriptedActor):
     open loop: above the grasp, down, close, a straight path to the release, open."""
 
     name = "affordance"
+    uses_points = True
 
     def __init__(self, model, task: str, control_hz: float):
         self.model, self.spec, self.hz = model, get_task(task).grasp, control_hz

@@ -14,7 +14,7 @@ from geometry import se3
 from sim_eval.tasks import get_task
 from sim_eval.tasks.base import Layout
 
-from .control import Retargeter
+from .control import Pacer, Retargeter
 
 
 def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "dataset.zarr"):
@@ -45,47 +45,42 @@ def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "datase
 
 
 class ReplayActor:
-    """Plays a demonstration's actions open-loop, retimed to the robot: the next action is taken once the
-    TCP is within ``advance_tol_m`` of the last command (or after ``max_wait_steps`` control steps), since a
-    person's hand moves faster than the arm follows: played at the recording's rate, the command ran up to
-    14 cm ahead of the arm while it pulled the oven door, the bar slipped from the gripper and the door stayed
-    at 48-59 deg. The tolerance and the wait were chosen on the dev split (oven, human tips: 8/15 at the
-    recording's rate, 12/15 with 15 mm and 5 steps, 14/15 with these)."""
+    """Plays a demonstration's actions open-loop, paced to the arm (``control.Pacer``): the next action once
+    the TCP is within ``advance_tol_m`` of the last command, or after ``max_wait_steps`` control steps. Played
+    at the recording's rate, the command ran up to 14 cm ahead of the arm while it pulled the oven door, the
+    bar slipped from the gripper and the door stayed at 48-59 deg. The tolerance and the wait were chosen on
+    the dev split (oven, human tips: 8/15 at the recording's rate, 12/15 with 15 mm and 5 steps, 14/15 with
+    these)."""
 
     name = "replay"
 
     def __init__(self, actions_cam0: np.ndarray, T_world_cam0: np.ndarray, task: str, advance_tol_m: float = 0.008,
                  max_wait_steps: int = 10):
         self.actions, self.T_world_cam0, self.spec = actions_cam0, T_world_cam0, get_task(task).grasp
-        self.advance_tol_m, self.max_wait_steps = advance_tol_m, max_wait_steps
+        self.pacer = Pacer(advance_tol_m, max_wait_steps)
 
     def reset(self, obs) -> None:
         self.obs, self.i = obs, 0
         self.retarget = Retargeter(self.spec, obs.table_z_base)
-        self.last, self.waited, self.T_world_tcp = None, 0, None
+        self.pacer.reset()
         T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
         tips = se3.apply(T_base_cam0, np.stack([self.actions[:, :3], self.actions[:, 3:6]], 1))  # (T, 2, 3)
         self.actions_base = np.concatenate([tips[:, 0], tips[:, 1], self.actions[:, 6:7]], 1)
 
     def observe(self, T_world_tcp: np.ndarray) -> None:
         """The TCP where the arm is now (the rollout calls this before each ``act``)."""
-        self.T_world_tcp = T_world_tcp
+        self.pacer.observe(T_world_tcp)
 
     def act(self):
-        if self.last is not None and self.T_world_tcp is not None:
-            behind = float(np.linalg.norm(self.T_world_tcp[:3, 3] - self.last[0][:3, 3]))
-            if behind > self.advance_tol_m and self.waited < self.max_wait_steps:
-                self.waited += 1
-                return self.last
-        self.waited = 0
+        if self.pacer.hold():
+            return self.pacer.last
         a = self.actions_base[min(self.i, len(self.actions_base) - 1)]
         self.i += 1
         T, closed = self.retarget(a)
-        self.last = (self.obs.T_world_base @ T, closed)
-        return self.last
+        return self.pacer.sent((self.obs.T_world_base @ T, closed))
 
     def horizon(self) -> int:
-        return (self.max_wait_steps + 1) * len(self.actions) + 10  # every action played, however long each waits
+        return (self.pacer.max_wait_steps + 1) * len(self.actions) + 10  # every action played, however long each waits
 
 
 def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") -> list[str]:

@@ -175,13 +175,12 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
              "rotation_deg": se3.rot_angle_deg(T_world_cam_est[:3, :3].T @ T_world_cam_true[:3, :3])}
     true_pts = privileged_points(scene, T_world_cam_true, obs.points.names)
     point_err = 1000 * np.linalg.norm(obs.points.points_cam - true_pts, axis=1)
-    failed = obs.points.groups.get("perception_failed") or []
-    if failed:  # the robot is not sent to a place its points cannot be: it stays where it starts
+    actor = actor_factory(scene)
+    failed = (obs.points.groups.get("perception_failed") or []) if getattr(actor, "uses_points", False) else []
+    if failed:  # an actor that goes by the points is not sent where they cannot be: the arm stays at its start
         from .actors import NoopActor
 
         actor = NoopActor(scene, p.control.control_hz)
-    else:
-        actor = actor_factory(scene)
     actor.reset(obs)
     horizon = p.horizon_steps or (actor.horizon() if hasattr(actor, "horizon") else scene.task.horizon_steps)
     frames = []

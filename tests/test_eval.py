@@ -254,8 +254,8 @@ def test_phone_depth_takes_the_near_surface_unbiased():
 
 
 def test_points_that_cannot_be_right_are_refused():
-    """check_points: points on the table in reach pass; a group not found, a point 2 m from the base or
-    20 cm under the table top each give a reason."""
+    """check_points: points on the table in reach pass; a point without a position (its group not found), a
+    point 2 m from the base or 20 cm under the table top each give a reason."""
     from sim_eval.robot.perception import PhonePoints, check_points
 
     good = np.array([[0.5, 0.0, 0.02], [0.55, 0.1, 0.05], [0.45, -0.1, 0.0]])  # base frame = phone frame here
@@ -263,8 +263,9 @@ def test_points_that_cannot_be_right_are_refused():
     assert check_points(PhonePoints(good, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3), groups),
                         np.eye(4)) == []
     bad = good.copy()
+    bad[0] = np.nan
     bad[1] = [2.0, 0.0, 0.05]
     bad[2] = [0.5, 0.0, -0.20]
-    why = check_points(PhonePoints(bad, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3),
-                                   {"plate": {"how": "", "confidence": 0.0}}), np.eye(4))
-    assert len(why) == 3 and "not found" in why[0] and "out of reach" in why[1] and "table top" in why[2]
+    why = check_points(PhonePoints(bad, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3), groups),
+                       np.eye(4))
+    assert len(why) == 3 and "without" in why[0] and "out of reach" in why[1] and "table top" in why[2], why

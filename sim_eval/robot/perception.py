@@ -66,14 +66,52 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 3, front_quantile: fl
     return out
 
 
-def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None) -> PhonePoints:
-    """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
-    unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
-    large as in the reference frame (ratio of focal lengths); uv come back at the phone's resolution."""
+# the phone frame stretched along x or y by these factors for a group the plain frame matched weakly: the
+# phone sees a face more obliquely than any reference view (the oven's top from its low viewpoint, its front
+# turned away), and stretching undoes that foreshortening (ASIFT's simulated tilts, on the image's side)
+STRETCHES: tuple[tuple[int, float], ...] = ((0, 1.6), (0, 2.5), (1, 1.6), (1, 2.5))
+
+
+def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_below: float = 0.5
+                    ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``stages.correspondence.map_labels`` on ``image``, then, for each group of 3 or more points matched with
+    confidence below ``retry_below``, again on ``image`` stretched by each ``(axis, factor)``: a group takes the stretched match
+    whose confidence is highest (and above the plain one). uv (N, 2) in ``image`` pixels, confidence (N,),
+    per-group diagnostics (``how`` names the stretch)."""
     import cv2
 
-    from stages.correspondence import CorrespondenceParams, map_labels
+    from stages.correspondence import map_labels
+
+    uv, conf, diag, _ = map_labels(labels, image, p)
+    # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
+    # and on the dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 scenes worse)
+    weak = [g for g, d in diag.items() if d["confidence"] < retry_below and len(labels.groups[g]) >= 3]
+    if not weak or not stretches:
+        return uv, conf, diag
+    uv, conf, diag = uv.copy(), conf.copy(), dict(diag)
+    H, W = image.shape[:2]
+    for axis, f in stretches:
+        size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
+        uv_t, conf_t, diag_t, _ = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)
+        uv_t = uv_t.copy()
+        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * (W if axis == 0 else H) / size[axis] - 0.5
+        for g in weak:
+            if diag_t[g]["confidence"] > diag[g]["confidence"]:
+                idx = [labels.point_names.index(n) for n in labels.groups[g]]
+                uv[idx], conf[idx] = uv_t[idx], conf_t[idx]
+                diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
+    return uv, conf, diag
+
+
+def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
+                          prompt: str | None, params=None, stretches=STRETCHES) -> PhonePoints:
+    """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
+    unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
+    large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
+    frame stretched (``match_stretched``); uv come back at the phone's resolution."""
+    import cv2
+
+    from stages.correspondence import CorrespondenceParams
     from stages.labels import Labels, ordered_names
 
     p = params or CorrespondenceParams()
@@ -84,7 +122,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
     s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    uv_s, conf, diag, _ = map_labels(labels, small, p)
+    uv_s, conf, diag = match_stretched(labels, small, p, stretches)
     uv = (uv_s + 0.5) / s - 0.5
     src, dst = ordered_names(labels, prompt)
     idx = [labels.point_names.index(n) for n in src]
@@ -114,10 +152,11 @@ def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
 @dataclass(frozen=True)
 class CheckParams:
     """What the robot knows besides the image, used to refuse object points that cannot be right (the
-    episode then records "perception failed" and the arm does not move): every labelled group found; every
-    point within ``max_reach_m`` of the base's vertical axis (the Panda reaches 0.855 m; an object's far side a
-    little more), no lower than ``min_height_m`` under the table top and no higher than ``max_height_m`` over it
-    (the ArUco calibration gives the table plane). Chosen on the dev split: the scenes so refused had points
+    episode then records "perception failed" and the arm does not move): every point placed (a group not
+    found whose object's mean shape could not put it back has no position); every point within
+    ``max_reach_m`` of the base's vertical axis (the Panda reaches 0.855 m; an object's far side a little
+    more), no lower than ``min_height_m`` under the table top and no higher than ``max_height_m`` over it (the
+    ArUco calibration gives the table plane). Chosen on the dev split: the scenes so refused had points
     0.4-1.4 m off (a group matched on the wall behind the table); refusing scenes whose objects fit no
     consistent mean shape too was tried and dropped: it refused 5 of 45 scenes whose points were 1-5 cm off,
     4 of which the policy then succeeded on."""
@@ -132,12 +171,13 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
                  p: CheckParams | None = None) -> list[str]:
     """The reasons (empty: none) why the object points ``pts`` (phone frame) cannot be where the scene is."""
     p = p or CheckParams()
-    why = [f"group {g} not found" for g, d in pts.groups.items() if isinstance(d, dict) and "confidence" in d
-           and not d["confidence"] > 0]
-    if not np.isfinite(pts.points_cam).all():
+    why = []
+    if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back
         why.append("points without depth: " + ", ".join(n for n, q in zip(pts.names, pts.points_cam) if not np.isfinite(q).all()))
     P = se3.apply(T_base_cam, np.nan_to_num(pts.points_cam)[None])[0]
-    for n, q in zip(pts.names, P):
+    for n, q, ok in zip(pts.names, P, np.isfinite(pts.points_cam).all(1)):
+        if not ok:
+            continue
         h = q[2] - table_z_base
         if np.hypot(q[0], q[1]) > p.max_reach_m:
             why.append(f"{n} out of reach ({np.hypot(q[0], q[1]):.2f} m from the base)")

@@ -88,6 +88,9 @@ class PolicyActor:
         from policies.inference import Agent
 
         self.agent = Agent(policy)
+        self._init_common(task, control)
+
+    def _init_common(self, task: str, control: ControlParams | None) -> None:
         self.spec = get_task(task).grasp
         self.steps = get_task(task).horizon_steps
         c = control or ControlParams()
@@ -151,10 +154,7 @@ class VisionActor(PolicyActor):
         from policies.inference import Agent
 
         self.agent = Agent(_ImageAct(model))
-        self.spec = get_task(task).grasp
-        self.steps = get_task(task).horizon_steps
-        c = control or ControlParams()
-        self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
+        self._init_common(task, control)
         self.image_size = model.image
 
     def reset(self, obs: Observation) -> None:

@@ -109,7 +109,7 @@ class Pacer:
     """Retimes a stream of commands to the arm: ``hold()`` is True while the TCP (``observe``) is more than
     ``advance_tol_m`` from the last command and fewer than ``max_wait_steps`` control steps were waited; the
     actor then repeats its last command instead of taking the next action. A person's hand moves faster than
-    the arm follows under load: at one action per control step the command ran up to 15 cm ahead of the arm
+    the arm follows under load: at one action per control step the command ran 8-18 cm ahead of the arm
     while it pulled the oven door, the bar slipped from the gripper and the door stayed part way open. This is
     how a blocking position command executes on a real arm (the next goal once the last is reached)."""
 

@@ -136,16 +136,14 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
 def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
     """``pts`` with each object's unplaced or disagreeing points put back by its mean shape, learnt from the
     dataset store's source demonstrations (``stages.shapes``); ``groups["shapes"]`` lists the points so
-    replaced and the objects whose shape no consistent subset of their points fits (``unfitted``)."""
+    replaced."""
     from stages.shapes import complete
 
     if not Path(store_path).exists():  # an oracle's evaluation before any dataset: nothing to learn shapes from
         return PhonePoints(pts.points_cam, pts.names, pts.uv, pts.confidence,
-                           {**pts.groups, "shapes": {"replaced": [], "unfitted": [], "skipped": f"no store {store_path}"}})
-    shapes = store_shapes(str(store_path), tuple(pts.names))
-    done, replaced, residual = complete(pts.points_cam, pts.confidence, shapes)
-    unfitted = [o for o, sh in shapes.items() if not np.isfinite(residual[sh.indices]).any()]
-    groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r], "unfitted": unfitted}}
+                           {**pts.groups, "shapes": {"replaced": [], "skipped": f"no store {store_path}"}})
+    done, replaced, _ = complete(pts.points_cam, pts.confidence, store_shapes(str(store_path), tuple(pts.names)))
+    groups = {**pts.groups, "shapes": {"replaced": [n for n, r in zip(pts.names, replaced) if r]}}
     return PhonePoints(done, pts.names, pts.uv, pts.confidence, groups)
 
 

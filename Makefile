@@ -24,7 +24,7 @@ WK_ARG  := $(if $(WORKERS),--workers $(WORKERS),)
 REC_ARG := $(if $(RECORDINGS),--recordings $(RECORDINGS),)
 
 comma := ,
-.PHONY: setup test record dataset stage train eval table bench clean
+.PHONY: setup test record dataset stage train eval table bench clean lerobot
 
 .venv/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv .venv
@@ -36,7 +36,14 @@ comma := ,
 
 setup: .venv/.installed
 
-test: .venv/.installed
+# LeRobot, for the test that loads `egozero export --format lerobot` with LeRobot's own loader: pinned, --no-deps,
+# in its own folder (it declares torch<2.11); not a dependency of the project
+.lerobot/.installed: requirements-lerobot.txt .venv/.installed
+	rm -rf .lerobot
+	$(PY) -m pip install -q --no-deps --target .lerobot -r requirements-lerobot.txt
+	touch $@
+
+test: .venv/.installed .lerobot/.installed
 	$(PY) -m pytest -q tests $(ARGS)
 
 record: .venv/.installed
@@ -72,8 +79,14 @@ table: .venv/.installed
 	done
 	$(EGO) table --tasks $(TABLE_TASKS) $(EV_ARG) $(WK_ARG) --scheduler $(SCHEDULER) $(ARGS)
 
+# The final store as a LeRobot v3.0 dataset (FORMAT=zarr: a copy of the native store)
+FORMAT  ?= lerobot
+OUT     ?= exports/$(TASK)_$(FORMAT)
+lerobot: .venv/.installed
+	$(EGO) export --task $(TASK) --format $(FORMAT) --out $(OUT) $(ARGS)
+
 bench: .venv/.installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 clean:
-	rm -rf cache recordings runs evals tables bench_out datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache
+	rm -rf cache recordings runs evals tables bench_out exports datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache

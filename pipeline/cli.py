@@ -164,7 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_cache_gc)
 
     from .commands import commands
+    from .export import add_parser as add_export
 
+    add_export(sub)
     for add in commands().values():  # record, train, eval, table, ... (entry points "egozero.commands")
         add(sub)
     return ap

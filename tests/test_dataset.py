@@ -3,6 +3,7 @@ truth, and an incremental re-run of one stage."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -126,3 +127,53 @@ def test_vision_baseline_reads_first_frames_through_the_provenance(project, tmp_
 
     out = m(torch.as_tensor(np.stack(list(frames.values()))[:2]), torch.zeros(2, 10, 7))
     assert out.shape == (2, 10, 7)
+
+
+LEROBOT = REPO / ".lerobot"
+
+
+def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
+    """`egozero export --format lerobot` loads with LeRobot 0.4.4's LeRobotDataset, offline, with the store's
+    values; delta_timestamps windows pad at the episode's ends; `--format zarr` is the native store."""
+    import subprocess
+    import sys
+
+    _run(project)
+    attrs, arrays, ep_attrs = read_store(project / "datasets" / "bread" / "dataset.zarr")
+    out = tmp_path / "bread_lerobot"
+    assert cli_main(["export", "--task", "bread", "--root", str(project), "--out", str(out)]) == 0
+    assert (LEROBOT / "lerobot").is_dir(), f"{LEROBOT} missing: `make test` installs requirements-lerobot.txt there"
+    npz = tmp_path / "loaded.npz"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(LEROBOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, str(REPO / "tests" / "lerobot_load.py"), str(out), "egozero/bread", str(npz)],
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = np.load(npz)
+    ids = sorted(arrays)
+    lengths = [len(arrays[e]["actions"]) for e in ids]
+    assert int(got["len"]) == sum(lengths) and int(got["episodes"]) == len(ids) and int(got["fps"]) == 10
+    all_actions = np.concatenate([arrays[e]["actions"] for e in ids])
+    starts = np.cumsum([0] + lengths)
+    for name, i in (("first", 0), ("mid", sum(lengths) // 2), ("last", sum(lengths) - 1)):
+        ep = int(np.searchsorted(starts, i, side="right") - 1)
+        t = i - starts[ep]
+        a = arrays[ids[ep]]
+        assert int(got[f"{name}/episode_index"]) == ep and int(got[f"{name}/frame_index"]) == t
+        assert np.array_equal(got[f"{name}/observation.environment_state"], a["object_points"].reshape(-1))
+        assert np.array_equal(got[f"{name}/observation.state"], a["actions"][t])
+        assert np.array_equal(got[f"{name}/action"], a["actions"][min(t + 1, lengths[ep] - 1)])
+        assert str(got[f"{name}/task"]) == "put a slice of bread on a plate"
+        # windows: the history [t-2, t-1, t] and the chunk [t, t+1, t+2] of next actions, clamped and flagged
+        hist = [max(0, t + d) for d in (-2, -1, 0)]
+        assert np.array_equal(got[f"{name}/win/observation.state"], a["actions"][hist])
+        assert got[f"{name}/win/observation.state_is_pad"].tolist() == [t + d < 0 for d in (-2, -1, 0)]
+        assert got[f"{name}/win/action_is_pad"].tolist() == [t + d >= lengths[ep] for d in (0, 1, 2)]
+    nxt = np.concatenate([np.concatenate([arrays[e]["actions"][1:], arrays[e]["actions"][-1:]]) for e in ids])
+    assert np.allclose(got["action_mean"], nxt.astype(np.float64).mean(0), atol=1e-6)
+    assert len(all_actions) == len(nxt)
+
+    native = tmp_path / "bread.zarr"
+    assert cli_main(["export", "--task", "bread", "--root", str(project), "--format", "zarr", "--out", str(native)]) == 0
+    attrs2, arrays2, _ = read_store(native)
+    assert attrs2["content_key"] == attrs["content_key"] and sorted(arrays2) == ids
+    assert all(np.array_equal(arrays2[e]["actions"], arrays[e]["actions"]) for e in ids)

@@ -1,6 +1,6 @@
 # EgoZero. Every target creates .venv first when it is missing.
 PY      := .venv/bin/python
-EGO     := .venv/bin/egozero
+EGO     := .venv/bin/egozero$(if $(V), -v,)
 TASK    ?= bread
 EPISODES ?=
 WORKERS ?=
@@ -11,6 +11,7 @@ TRAIN_ARGS ?=
 export MUJOCO_GL ?= egl
 
 QUICK   ?=
+# V=1: third-party logs too (egozero -v)
 # QUICK=1: a first look (20 demonstrations, 600 training steps, 5 evaluation episodes); its policy is weaker
 ifeq ($(QUICK),1)
 EPISODES := 20
@@ -24,7 +25,7 @@ WK_ARG  := $(if $(WORKERS),--workers $(WORKERS),)
 REC_ARG := $(if $(RECORDINGS),--recordings $(RECORDINGS),)
 
 comma := ,
-.PHONY: setup test record dataset stage train eval table bench clean lerobot
+.PHONY: setup lock test record dataset stage train eval table bench clean lerobot
 
 .venv/.installed: pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv .venv
@@ -35,6 +36,19 @@ comma := ,
 	touch $@
 
 setup: .venv/.installed
+
+# Re-pin every package: a fresh venv resolves pyproject.toml (torch is pinned there), then is frozen into
+# constraints.txt. Review the diff like code: keys include no library versions, manifests record them.
+lock:
+	rm -rf .venv-lock && python3 -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q --upgrade pip
+	.venv-lock/bin/python -m pip install -q -e .
+	.venv-lock/bin/python -m pip install -q --no-deps projectaria-tools==2.3.0
+	{ echo "# Every installed package, pinned exactly (make lock writes this file; review its diff like code)."; \
+	  echo "# torch: the CPU wheel (facts.md section 4); pip's ==2.13.0 matches its +cpu build."; \
+	  .venv-lock/bin/python -m pip freeze --exclude-editable | sed 's/+cpu$$//'; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	rm -rf .venv-lock
 
 # LeRobot, for the test that loads `egozero export --format lerobot` with LeRobot's own loader: pinned, --no-deps,
 # in its own folder (it declares torch<2.11); not a dependency of the project

@@ -95,6 +95,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     if m.get("published") and report is not None and report.exists():
         print()
         print(report.read_text().rstrip())
+        print(f"\nreport: {report.parent} (summary.md, figures); store: {m['published']['path']}")
     if m["failed"]:
         print(f"{len(m['failed'])} (stage, episode) failed; details in {cfg.dataset_dir}/runs/", file=sys.stderr)
         return 1
@@ -138,6 +139,8 @@ def cmd_cache_gc(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="egozero", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-v", "--verbose", action="store_true",
+                    help="let third-party output through (native readers' logs, Dask's INFO logs)")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("dataset", help="build datasets/<task>/dataset.zarr through the cached DAG")
@@ -175,6 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.verbose:
+        from .quiet import set_verbose
+
+        set_verbose(True)
     try:
         return int(args.func(args) or 0)
     except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:

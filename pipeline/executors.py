@@ -8,7 +8,21 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterable, Iterator
 
+from .quiet import VERBOSE_ENV, native_output_silenced, quiet_logs
+
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+
+
+class Quietly:
+    """``fn`` with what native code prints silenced (pipeline.quiet; ``egozero -v`` lets it through).
+    Picklable, so it runs the same on Dask workers."""
+
+    def __init__(self, fn: Callable[..., Any]):
+        self.fn = fn
+
+    def __call__(self, *args: Any) -> Any:
+        with native_output_silenced():
+            return self.fn(*args)
 
 
 class _Done:
@@ -45,8 +59,9 @@ class DaskExecutor:
             for k, v in WORKER_ENV.items():
                 os.environ.setdefault(k, v)
             self.cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                env=dict(WORKER_ENV), silence_logs=40,
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                env={**WORKER_ENV, VERBOSE_ENV: os.environ.get(VERBOSE_ENV, "0")},
+                silence_logs=20 if os.environ.get(VERBOSE_ENV, "0") not in ("", "0") else 40,
             )
             self.client = Client(self.cluster)
             self.name = f"local({n} workers)"
@@ -83,6 +98,7 @@ class LazyExecutor:
             import time
 
             t0 = time.perf_counter()
+            quiet_logs()
             if self.scheduler == "sync":
                 self._ex = SyncExecutor()
             elif self.scheduler in ("local", "", None):
@@ -97,7 +113,7 @@ class LazyExecutor:
         return self._ex.name if self._ex is not None else f"{self.scheduler} (not started)"
 
     def submit(self, fn, *args, key=None):
-        return self.ex.submit(fn, *args, key=key)
+        return self.ex.submit(Quietly(fn), *args, key=key)
 
     def as_completed(self, futures):
         return self.ex.as_completed(futures)

@@ -21,7 +21,7 @@ import numpy as np
 ENGINE_MODULES = frozenset(
     f"pipeline.{m}"
     for m in ("hashing", "settings", "stage", "cache", "store", "sources", "executors", "runner", "tasks", "cli",
-              "commands")
+              "commands", "quiet", "export", "versions")
 ) | {"pipeline"}
 # Top-level packages whose modules are followed when fingerprinting a stage.
 PROJECT_PACKAGES = frozenset({"pipeline", "geometry", "stages", "sim_eval", "policies"})

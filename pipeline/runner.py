@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from .cache import CacheStore, CorruptEntry
 from .executors import LazyExecutor
+from .versions import library_versions
 from .hashing import canonical_json, file_digest, hash_parts
 from .sources import DigestMemo, discover_folders, sidecar_digests
 from .stage import TASK_LEVEL, Dag, EpisodeSource, Inputs, Output, Stage, make_params
@@ -330,6 +331,7 @@ class Runner:
             "published": published,
             "stages": {},
             "failed": [{k: r.get(k) for k in ("stage", "episode", "error")} for r in failed],
+            "versions": library_versions(),
         }
         for n in self.dag.names:
             if n not in self.selected:
@@ -464,7 +466,7 @@ class Runner:
                    for e in eids if results[n].get(e, {}).get("drop")}
         attrs = {"task": self.cfg.task, "content_key": content_key, "provenance": provenance,
                  "episode_keys": {e: {n: ent.key for n, ent in es.items()} for e, es in entries.items()},
-                 "dropped": dropped}
+                 "dropped": dropped, "versions": library_versions()}
         self.dag.publish(store_path, entries, task_level, attrs)
         return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": True}
 

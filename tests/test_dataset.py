@@ -177,3 +177,30 @@ def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
     attrs2, arrays2, _ = read_store(native)
     assert attrs2["content_key"] == attrs["content_key"] and sorted(arrays2) == ids
     assert all(np.array_equal(arrays2[e]["actions"], arrays[e]["actions"]) for e in ids)
+
+
+def test_view_writes_a_demonstration_that_rerun_reads_back(project, tmp_path):
+    """`egozero view`: the demonstration's frames, camera, hand, actions, tracks and object points as a .rrd,
+    read back with rerun's own reader: one row per frame, the store's points."""
+    from rrd_read import rrd_contents
+    from pipeline.cache import CacheStore
+
+    _run(project)
+    attrs, arrays, _ = read_store(project / "datasets" / "bread" / "dataset.zarr")
+    eid = sorted(attrs["episode_keys"])[0]
+    out = tmp_path / "demo.rrd"
+    assert cli_main(["view", "--task", "bread", "--episode", eid, "--root", str(project), "--out", str(out)]) == 0
+    rows, static = rrd_contents(out)
+    keys = attrs["episode_keys"][eid]
+    cache = CacheStore(project / "cache")
+    ing, trk, tri = (cache.open(s, keys[s]) for s in ("ingest", "tracking", "triangulate"))
+    n = len(ing["t_s"])
+    assert rows["/image"] == rows["/world/camera"] == n
+    assert rows["/image/tracks"] == len(trk["frames"])
+    assert 0 < rows["/world/hand"] <= n and 0 < rows["/world/actions/thumb"] <= n
+    assert rows["/world/ground_truth/hand"] > 0
+    ok = tri["ok"]
+    assert np.allclose(static["/world/object_points"]["Points3D:positions"], tri["object_points"][ok])
+    assert static["/world/object_points/covariance"]["Ellipsoids3D:half_sizes"].shape == (int(ok.sum()), 3)
+    assert static["/world/ground_truth/object_points"]["Points3D:positions"].shape == (11, 3)
+    assert cli_main(["view", "--task", "bread", "--episode", "ep9999", "--root", str(project), "--out", str(out)]) == 2

@@ -112,6 +112,23 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
                      tmp_path, scheduler="sync", progress=False)
     assert other["dir"] != r["dir"] and other["episodes_computed"] == 1
 
+    # `egozero view --eval`: the episode as a rerun recording, read back with rerun's own reader
+    from rrd_read import rrd_contents
+    from sim_eval.view import eval_recording
+
+    rrd = tmp_path / "eval.rrd"
+    eval_recording(Path(r["dir"]), 0, rrd)
+    rows, static = rrd_contents(rrd)
+    assert rows["/world/tcp"] == rows["/world/tcp_command"] == len(ep["tcp_path"]) > 0
+    assert {"/phone/image", "/world/object_points", "/world/tcp/path", "/summary"} <= set(static)
+    assert static["/world/object_points"]["Points3D:positions"].shape == (11, 3)
+    img = static["/phone/image"]["EncodedImage:blob"]
+    import cv2
+
+    from sim_eval.robot.rollout import EvalParams as _EP
+    phone = cv2.imdecode(img.astype(np.uint8).reshape(-1), cv2.IMREAD_COLOR)
+    assert phone.shape == (_EP().scene.phone.height, _EP().scene.phone.width, 3) and phone.std() > 5
+
 
 def test_eval_sets_reach_nested_parameters():
     from sim_eval.robot.evaluate import params_from_sets

@@ -137,7 +137,19 @@ def cmd_cache_gc(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+ENGINE_COMMANDS = ("dataset", "status", "cache", "export")
+
+
+def _subcommand(argv: list[str] | None) -> str | None:
+    """The subcommand named in ``argv`` (None: none, or a help request)."""
+    args = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in args[:2]):
+        return None
+    return next((a for a in args if not a.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The CLI; with ``argv`` only the registered command it names is loaded (all of them for help)."""
     ap = argparse.ArgumentParser(prog="egozero", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-v", "--verbose", action="store_true",
                     help="let third-party output through (native readers' logs, Dask's INFO logs)")
@@ -170,13 +182,16 @@ def build_parser() -> argparse.ArgumentParser:
     from .export import add_parser as add_export
 
     add_export(sub)
-    for add in commands().values():  # record, train, eval, table, ... (entry points "egozero.commands")
+    wanted = _subcommand(argv)
+    if wanted in ENGINE_COMMANDS:
+        return ap
+    for add in commands(wanted).values():  # record, train, eval, table, ... (entry points "egozero.commands")
         add(sub)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
+    ap = build_parser(argv)
     args = ap.parse_args(argv)
     if args.verbose:
         from .quiet import set_verbose

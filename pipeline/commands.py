@@ -16,9 +16,15 @@ from importlib.metadata import entry_points
 from typing import Any, Callable
 
 
-def commands() -> dict[str, Callable[[Any], None]]:
-    """Registered subcommand name -> its ``add_parser`` (loaded; an import error is an error, not "absent")."""
-    return {ep.name: ep.load() for ep in sorted(entry_points(group="egozero.commands"), key=lambda e: e.name)}
+def commands(only: str | None = None) -> dict[str, Callable[[Any], None]]:
+    """Registered subcommand name -> its ``add_parser`` (loaded; an import error is an error, not "absent").
+
+    ``only``: load just that one when it is registered (a command's module may import torch: building the
+    parser for ``egozero dataset`` need not)."""
+    eps = sorted(entry_points(group="egozero.commands"), key=lambda e: e.name)
+    if only is not None and any(ep.name == only for ep in eps):
+        eps = [ep for ep in eps if ep.name == only]
+    return {ep.name: ep.load() for ep in eps}
 
 
 def recorder(name: str) -> Callable[..., None]:

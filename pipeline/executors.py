@@ -116,6 +116,9 @@ class LazyExecutor:
         return self.ex.submit(Quietly(fn), *args, key=key)
 
     def as_completed(self, futures):
+        futures = list(futures)
+        if not futures:  # nothing was submitted: start nothing
+            return iter(())
         return self.ex.as_completed(futures)
 
     def close(self) -> None:

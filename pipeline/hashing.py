@@ -127,8 +127,12 @@ def code_fingerprint(module: str) -> str:
     package), except the engine modules. Not covered: third-party libraries and their
     versions, Python itself. Module names, not file paths, enter the hash.
     """
+    memo = _FINGERPRINTS.get(module)
+    if memo is not None and all(_digest(p) == d for p, d in memo[0]):
+        return memo[1]
     followed = PROJECT_PACKAGES | {module.split(".")[0]}
     seen: dict[str, str] = {}
+    stats: list[tuple[Path, str]] = []
     todo = [module]
     while todo:
         name = todo.pop()
@@ -137,7 +141,26 @@ def code_fingerprint(module: str) -> str:
         path = _module_file(name)
         if path is None:
             raise ImportError(f"cannot locate the source of module {name!r} for fingerprinting")
-        src = _read_source(path)
-        seen[name] = hashlib.sha256(src.encode()).hexdigest()
-        todo.extend(_imports_of(name, path, followed))
-    return hash_parts(sorted(seen.items()))
+        seen[name] = _digest(path)
+        stats.append((path, seen[name]))
+        memo_key = (name, seen[name], followed)
+        if memo_key not in _IMPORTS:  # each file parsed once per process (stages share most imports)
+            _IMPORTS[memo_key] = _imports_of(name, path, followed)
+        todo.extend(_IMPORTS[memo_key])
+    fp = hash_parts(sorted(seen.items()))
+    _FINGERPRINTS[module] = (stats, fp)
+    return fp
+
+
+# module -> (the (file, sha256 of its source) it covered, fingerprint): within a process the import graph is
+# walked (parsed) once per module and reused while none of its files' texts changed (a recording key takes
+# the simulator's fingerprint once per recording: 100 walks, 1,135 parses, for a no-op `make dataset`)
+_FINGERPRINTS: dict[str, tuple[list[tuple[Path, str]], str]] = {}
+_IMPORTS: dict[tuple[str, str, frozenset[str]], list[str]] = {}
+
+
+def _digest(path: Path) -> str:
+    try:
+        return hashlib.sha256(_read_source(path).encode()).hexdigest()
+    except OSError:
+        return ""

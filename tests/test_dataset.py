@@ -204,3 +204,19 @@ def test_view_writes_a_demonstration_that_rerun_reads_back(project, tmp_path):
     assert static["/world/object_points/covariance"]["Ellipsoids3D:half_sizes"].shape == (int(ok.sum()), 3)
     assert static["/world/ground_truth/object_points"]["Points3D:positions"].shape == (11, 3)
     assert cli_main(["view", "--task", "bread", "--episode", "ep9999", "--root", str(project), "--out", str(out)]) == 2
+
+
+def test_native_chatter_is_silenced_unless_verbose(project, capfd, monkeypatch):
+    """projectaria-tools' C++ readers print "Loaded #... records" on the process's stdout; the executors run
+    every task through `Quietly`, which keeps it off the terminal unless EGOZERO_VERBOSE=1 (`egozero -v`)."""
+    from pipeline.executors import Quietly
+    from stages.aria_reader import read_trajectory
+
+    folder = project / "recordings" / "bread" / "ep0000"
+    monkeypatch.delenv("EGOZERO_VERBOSE", raising=False)
+    traj = Quietly(read_trajectory)(folder)
+    assert len(traj.t_s) > 100
+    assert "Loaded #closed loop trajectory" not in capfd.readouterr().out
+    monkeypatch.setenv("EGOZERO_VERBOSE", "1")
+    Quietly(read_trajectory)(folder)
+    assert "Loaded #closed loop trajectory" in capfd.readouterr().out

@@ -8,6 +8,7 @@ corrupt entry raises ``CorruptEntry`` and is recomputed instead of read.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -164,15 +165,35 @@ class CacheStore:
                     shutil.rmtree(tmp, ignore_errors=True)  # someone else committed the same key
                     return self.open(stage, key)
                 trash = tmp_dir / f"trash-{uuid.uuid4().hex}"
-                os.rename(final, trash)
-                os.rename(tmp, final)
+                with contextlib.suppress(FileNotFoundError):  # another writer may have moved it first
+                    os.rename(final, trash)
+                placed = self._rename_into_place(tmp, final, stage, key)
                 shutil.rmtree(trash, ignore_errors=True)
             else:
-                os.rename(tmp, final)
+                placed = self._rename_into_place(tmp, final, stage, key)
+        except OSError as e:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if self.has(stage, key) and not overwrite:  # a concurrent run committed the same key: same content
+                return self.open(stage, key)
+            raise OSError(e.errno, f"cache entry {stage}/{key[:16]}: not written under {self.root} "
+                                   f"({e.strerror or e}; a full disk or a file-size limit?): nothing was committed "
+                                   "and the run can be resumed") from e
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return Entry(final, commit)
+        return Entry(final, commit) if placed else self.open(stage, key)
+
+    def _rename_into_place(self, tmp: Path, final: Path, stage: str, key: str) -> bool:
+        """``tmp`` -> ``final`` (True); when another run put the same key there first, its entry stands (same
+        key, same content) and ``tmp`` is discarded (False)."""
+        try:
+            os.rename(tmp, final)
+            return True
+        except OSError:
+            if self.has(stage, key):
+                shutil.rmtree(tmp, ignore_errors=True)
+                return False
+            raise
 
     def delete(self, stage: str, key: str) -> None:
         p = self.path(stage, key)

@@ -62,7 +62,8 @@ def summary(manifest: dict[str, Any]) -> str:
     out.append(f"wall {manifest['wall_s']:.1f} s on {manifest['executor']}")
     if manifest.get("published"):
         p = manifest["published"]
-        out.append(f"store {p['path']}: {p['episodes']} episodes ({'written' if p['written'] else 'unchanged'})")
+        state = p.get("reason") or ("written" if p["written"] else "unchanged")
+        out.append(f"store {p['path']}: {p['episodes']} episodes ({state})")
     for f in manifest["failed"]:
         out.append(f"FAILED {f['stage']} / {f['episode']}: {f['error']}")
     return "\n".join(out)
@@ -92,7 +93,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
     dag = load_dag(cfg.dag_ref)
     report = dag.report(Path(cfg.dataset_dir) / cfg.store_name) / "summary.md" if dag.report else None
-    if m.get("published") and report is not None and report.exists():
+    if m.get("published") and m["published"]["episodes"] and report is not None and report.exists():
         print()
         print(report.read_text().rstrip())
         print(f"\nreport: {report.parent} (summary.md, figures); store: {m['published']['path']}")

@@ -456,6 +456,9 @@ class Runner:
                       for n in self.dag.names}
         content_key = hash_parts("publish", provenance, sorted((e, r["key"]) for e, r in finals.items()))
         store_path = self.dataset_dir / self.cfg.store_name
+        if not finals:  # every episode failed or was dropped: keep whatever store there is
+            return {"path": str(store_path), "content_key": None, "episodes": 0, "written": False,
+                    "reason": "no episode reached the last stage: the store was not written"}
         if _store_key(store_path) == content_key:
             return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": False}
         entries = {e: {n: self.store.open(n, results[n][e]["key"]) for n in self.dag.names

@@ -30,14 +30,30 @@ def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dic
         for eid, (arrays, attrs) in sorted(episodes.items()):
             write_group(tmp / "episodes" / eid, arrays, attrs)
         root.attrs.update(root_attrs)
-        old = path.parent / f".{path.name}.old-{uuid.uuid4().hex}"
-        if path.exists():
-            os.rename(path, old)
-        os.rename(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
+        _swap_in(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _swap_in(tmp: Path, path: Path, tries: int = 20) -> None:
+    """Rename ``tmp`` onto ``path``, moving the present one aside first. Two runs publishing at once (the
+    same content key, so the same content) both end with a whole store at ``path``: if the other one moved
+    or replaced it in between, move again."""
+    for _ in range(tries):
+        old = path.parent / f".{path.name}.old-{uuid.uuid4().hex}"
+        try:
+            os.rename(path, old)
+        except FileNotFoundError:
+            pass
+        try:
+            os.rename(tmp, path)
+        except OSError:  # another writer's store landed at path after we moved the previous one
+            shutil.rmtree(old, ignore_errors=True)
+            continue
+        shutil.rmtree(old, ignore_errors=True)
+        return
+    raise OSError(f"{path}: could not be replaced (another writer kept replacing it)")
 
 
 def read_store(path: Path) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:

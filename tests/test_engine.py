@@ -293,3 +293,53 @@ def test_a_sidecar_enters_only_the_key_of_the_stage_that_reads_it(tmp_path, caps
     rc, m = run(root)
     assert counts(m) == {"load": (0, 3), "scale": (0, 3), "offset": (1, 2)}
     np.testing.assert_allclose(store_arrays(root)["ep001"]["y"], base + 7.0)
+
+
+def _dataset_cmd(root: Path, *args: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline.cli", "dataset", "--task", "toy", "--root", str(root),
+            "--scheduler", "sync", "--quiet", *args]
+
+
+def test_two_runs_on_one_cache_at_once_end_with_one_whole_store(tmp_path):
+    """Two `egozero dataset` processes on the same project and cache at the same time: both succeed, every
+    entry verifies, and a third run finds everything cached and the store up to date."""
+    make_project(tmp_path, 12, length=20000)
+    env = env_with(Path(__file__).resolve().parent)
+    procs = [subprocess.Popen(_dataset_cmd(tmp_path), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outs]
+    cache = CacheStore(tmp_path / "cache")
+    entries = cache.entries()
+    assert len(entries) == 12 * len(STAGES) + 1  # per stage and episode, and the fan-in stage's task-level entry
+    for stage, key, _ in entries:
+        e = cache.open(stage, key)
+        for name in e.names():
+            e[name]  # every array read against its digest
+    assert not list((tmp_path / "cache").glob("*/.tmp/*.zarr"))  # no temporary entry left behind
+    rc, m = run(tmp_path)
+    assert rc == 0 and all(c == 0 for c, _ in counts(m).values()) and m["published"]["written"] is False
+    assert len(store_arrays(tmp_path)) == m["published"]["episodes"]
+
+
+def test_a_write_that_cannot_complete_fails_its_entry_cleanly_and_the_run_resumes(tmp_path):
+    """A write the OS refuses (here a real file-size limit, RLIMIT_FSIZE, standing for a full disk) fails the
+    entries being written with a message naming the entry and the cause; nothing half-written is committed or
+    left behind, and a run without the limit then computes them."""
+    make_project(tmp_path, 3, length=400_000)  # 3.2 MB per episode: beyond the limit below
+    script = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (128 * 1024, 128 * 1024)); "
+              "from pipeline.cli import main; sys.exit(main(sys.argv[1:]))")
+    cmd = _dataset_cmd(tmp_path)
+    proc = subprocess.run([sys.executable, "-c", script, *cmd[3:]], env=env_with(Path(__file__).resolve().parent),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    failed = newest(tmp_path)["failed"]
+    assert {f["episode"] for f in failed} == {"ep000", "ep001", "ep002"}
+    assert all(f["stage"] == "load" and "cache entry load/" in f["error"] and "nothing was committed" in f["error"]
+               and "File too large" in f["error"] for f in failed), failed
+    cache = CacheStore(tmp_path / "cache")
+    assert not [e for e in cache.entries() if e[0] == "load"]
+    assert not list((tmp_path / "cache").glob("*/.tmp/*.zarr"))
+    rc, m = run(tmp_path)
+    assert rc == 0 and counts(m)["load"] == (3, 0)

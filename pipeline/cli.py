@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,10 @@ def summary(manifest: dict[str, Any]) -> str:
 def cmd_dataset(args: argparse.Namespace) -> int:
     from .runner import Runner
 
+    if args.worker_memory:
+        from .executors import MEMORY_ENV
+
+        os.environ[MEMORY_ENV] = args.worker_memory
     layout, spec, cfg = _config(args, dry_run=args.dry_run)
     if args.record and spec.simulated and not args.recordings and not args.dry_run:
         from .commands import recorder
@@ -162,6 +167,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     p.add_argument("--only", default=None, metavar="STAGE", help="run STAGE and what it needs, nothing downstream")
     p.add_argument("--scheduler", default="local", help="local (default: LocalCluster), sync, or tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    p.add_argument("--worker-memory", default=None, metavar="SIZE",
+                   help="a LocalCluster worker's memory limit, e.g. 2GB (default: the machine's memory / workers); "
+                        "a worker past it is killed, its task retried, then reported failed")
     p.add_argument("--dry-run", action="store_true", help="say what would be computed and why")
     p.add_argument("--no-record", dest="record", action="store_false", help="never record simulated demos on demand")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

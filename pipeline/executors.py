@@ -10,6 +10,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 from .quiet import VERBOSE_ENV, native_output_silenced, quiet_logs
 
+MEMORY_ENV = "EGOZERO_WORKER_MEMORY"  # a LocalCluster worker's memory limit ("2GB"); its nanny kills a worker past it
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
 
 
@@ -58,8 +59,9 @@ class DaskExecutor:
             n = workers or os.cpu_count() or 1
             for k, v in WORKER_ENV.items():
                 os.environ.setdefault(k, v)
+            memory = os.environ.get(MEMORY_ENV) or "auto"  # "auto": the machine's memory / workers
             self.cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=memory,
                 env={**WORKER_ENV, VERBOSE_ENV: os.environ.get(VERBOSE_ENV, "0")},
                 silence_logs=20 if os.environ.get(VERBOSE_ENV, "0") not in ("", "0") else 40,
             )

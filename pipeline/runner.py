@@ -363,6 +363,7 @@ class Runner:
     # -- per-episode stages between two fan-ins
     def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar) -> None:
         futures = []
+        meta: dict[Any, tuple[str, str, str]] = {}  # future's key -> (stage, episode, entry key)
         handles: dict[tuple[str, str], Any] = {}
         for name in names:
             st, info = self.dag[name], self.info[name]
@@ -396,14 +397,23 @@ class Runner:
                 fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
                                 info.params, ups, src, force, self.context, *deps, key=f"{name}|{eid}|{key[:10]}|{uuid.uuid4().hex[:8]}")
                 handles[(name, eid)] = fut
+                meta[fut.key if hasattr(fut, "key") else id(fut)] = (name, eid, key)
                 futures.append(fut)
         if not futures:
             return
         bar.total += len(futures)
         bar.refresh()
         corrupt = False
+        lost: list[tuple[str, str]] = []
         for fut in ex.as_completed(futures):
-            r = fut.result()
+            try:
+                r = fut.result()
+            except Exception as e:  # noqa: BLE001 - the task never returned (its worker died each time it ran
+                # it: killed for memory, a crash in native code), or an upstream task of it did
+                name, eid, key = meta[fut.key if hasattr(fut, "key") else id(fut)]
+                r = {"stage": name, "episode": eid, "key": key, "status": "failed", "drop": None,
+                     "error": lost_task_error(e)}
+                lost.append((name, eid))
             results[r["stage"]][r["episode"]] = r
             if r["status"] == "computed":
                 self._computed.add((r["stage"], r["episode"]))
@@ -411,6 +421,15 @@ class Runner:
             bar.update(1)
             bar.set_postfix_str(f"{r['stage']}:{r['episode']} {r['status']}", refresh=False)
         self._corrupt |= corrupt
+        order = {n: i for i, n in enumerate(self.dag.names)}
+        for name, eid in sorted(lost, key=lambda ne: order[ne[0]]):  # a lost task's dependents raised its
+            # error too: they were never run
+            failed_up = [u for u in self.dag[name].upstream
+                         if results[u].get(eid, {}).get("status") in ("failed", "skipped")]
+            if failed_up:
+                r = results[name][eid]
+                results[name][eid] = {**{k: v for k, v in r.items() if k != "error"}, "status": "skipped",
+                                      "why": f"upstream failed: {', '.join(failed_up)}"}
 
     def _fan_in(self, st: Stage, eids, results, upstream_keys, plan, ex, bar) -> None:
         info = self.info[st.name]
@@ -435,8 +454,12 @@ class Runner:
             rs = [{"stage": st.name, "episode": e, "key": keys[e], "status": "pending", "drop": None} for e in live]
         else:
             bar.total += 1
-            rs = ex.submit(run_fan_in_task, self.cfg.cache_root, self.cfg.dag_ref, st.name, fkey, info.params,
-                           live, force, self.context, key=f"{st.name}|fan_in|{fkey[:10]}").result()
+            try:
+                rs = ex.submit(run_fan_in_task, self.cfg.cache_root, self.cfg.dag_ref, st.name, fkey, info.params,
+                               live, force, self.context, key=f"{st.name}|fan_in|{fkey[:10]}").result()
+            except Exception as e:  # noqa: BLE001 - its worker died each time (see lost_task_error)
+                rs = [{"stage": st.name, "episode": TASK_LEVEL, "key": keys[TASK_LEVEL], "status": "failed",
+                       "drop": None, "error": lost_task_error(e)}]
             bar.update(1)
         for r in rs:
             if r["status"] == "computed":
@@ -481,6 +504,15 @@ def _store_key(path: Path) -> str | None:
         return zarr.open_group(str(path), mode="r").attrs.get("content_key")
     except Exception:  # noqa: BLE001 - no store yet, or an unreadable one: rewrite it
         return None
+
+
+def lost_task_error(e: BaseException) -> str:
+    """The error of a task that never returned a result."""
+    name = type(e).__name__
+    if name == "KilledWorker":
+        return (f"worker lost: every worker that ran it died ({e}); a worker is killed when it passes its "
+                "memory limit (--worker-memory), or by a crash in native code")
+    return f"{name}: {e}"
 
 
 def write_manifest(dataset_dir: Path, manifest: dict[str, Any], started: datetime) -> Path:

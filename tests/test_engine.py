@@ -343,3 +343,18 @@ def test_a_write_that_cannot_complete_fails_its_entry_cleanly_and_the_run_resume
     assert not list((tmp_path / "cache").glob("*/.tmp/*.zarr"))
     rc, m = run(tmp_path)
     assert rc == 0 and counts(m)["load"] == (3, 0)
+
+
+def test_a_worker_killed_for_memory_is_retried_then_reported_and_the_batch_goes_on(tmp_path):
+    """A recording whose task passes the worker's memory limit: its worker is killed by the nanny each time,
+    the task is retried, then recorded as failed with the reason; the other episodes finish and publish."""
+    import dask
+
+    make_project(tmp_path, 4)
+    (tmp_path / "recordings/toy/ep002/HOG").touch()
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        rc, m = run(tmp_path, "--workers", "2", "--worker-memory", "400MB", scheduler="local")
+    assert rc == 1
+    assert [(f["stage"], f["episode"]) for f in m["failed"]] == [("load", "ep002")]
+    assert "worker lost" in m["failed"][0]["error"] and "memory limit" in m["failed"][0]["error"]
+    assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep003"]

@@ -21,5 +21,11 @@ def load(inputs, params: LoadParams) -> Output:
     if crash.exists():  # simulate a lost worker: the process dies mid-task, once
         crash.unlink()
         os._exit(1)
+    if (Path(inputs.source.path) / "HOG").exists():  # a recording whose processing needs too much memory
+        import time
+
+        hog = np.ones(800 << 17)  # 800 MB, touched
+        time.sleep(5)
+        del hog
     x = np.load(path).astype(params.dtype)
     return Output(arrays={"x": x}, attrs={"n": int(x.shape[0])})

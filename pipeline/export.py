@@ -98,9 +98,13 @@ def feature_stats(values: np.ndarray) -> dict[str, list]:
 
 
 def write_lerobot(store_path: Path, out: Path, description: str | None = None, repo_id: str | None = None,
-                  fps: int = NOMINAL_FPS) -> dict[str, Any]:
+                  fps: int = NOMINAL_FPS, cache_root: Path | None = None, frames: bool = False,
+                  augmented: bool = True) -> dict[str, Any]:
     """Write the store at ``store_path`` as a LeRobot v3.0 dataset folder ``out`` (replaced atomically);
-    ``description`` is LeRobot's task string (default: the task's name).
+    ``description`` is LeRobot's task string (default: the task's name). ``frames``: every step also carries
+    its source demonstration's first Aria RGB frame (``observation.images.aria_first_frame``, JPEG, read from
+    the run cache at ``cache_root`` through the store's provenance). ``augmented=False``: the source
+    demonstrations only (an augmented copy's points are rotated; its frame would not be).
 
     Returns the info.json dictionary."""
     import pyarrow as pa
@@ -118,8 +122,11 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
     action_keys = list(attrs.get("action_keys") or [])
     task = str(attrs.get("task", ""))
     description = description or task
-    ids = sorted(arrays)
+    ids = sorted(e for e in arrays if augmented or ep_attrs[e].get("augmentation", "none") == "none")
+    if not ids:
+        raise ValueError(f"{store_path}: no unaugmented episodes to export")
     with_gravity = all("gravity" in arrays[e] for e in ids)
+    first_frames = _first_frames(store_path, attrs, ep_attrs, ids, cache_root) if frames else None
     for eid in ids:
         a = arrays[eid]
         for name in ("object_points", "actions"):
@@ -131,9 +138,14 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         if a["actions"].ndim != 2 or a["actions"].shape[1] != len(action_keys):
             raise ValueError(f"{store_path}: episode {eid} actions {a['actions'].shape}, expected (T, {len(action_keys)})")
     vec_feats = _vector_features(point_names, action_keys, with_gravity)
+    image_feats = {}
+    if first_frames is not None:
+        h, w = next(iter(first_frames.values()))[1]
+        image_feats[IMAGE_KEY] = {"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channel"]}
 
     columns: dict[str, list[np.ndarray]] = {k: [] for k in vec_feats}
     scalars: dict[str, list[np.ndarray]] = {k: [] for k in SCALAR_FEATURES}
+    images: list[bytes] = []
     episodes = []
     start = 0
     for i, eid in enumerate(ids):
@@ -147,6 +159,8 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         scalars["episode_index"].append(np.full(T, i, np.int64))
         scalars["index"].append(np.arange(start, start + T, dtype=np.int64))
         scalars["task_index"].append(np.zeros(T, np.int64))
+        if first_frames is not None:
+            images.extend([first_frames[str(ep_attrs[eid].get("source_episode", eid))][0]] * T)
         at = ep_attrs[eid]
         episodes.append({
             "episode_index": i, "tasks": [description], "length": T,
@@ -171,6 +185,10 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
             v = np.concatenate(parts)
             data_cols[k] = pa.array(v)
             stats[k] = feature_stats(v.reshape(-1, 1))
+        if first_frames is not None:
+            data_cols[IMAGE_KEY] = pa.StructArray.from_arrays(
+                [pa.array(images, pa.binary()), pa.array([None] * len(images), pa.string())], ["bytes", "path"])
+            stats[IMAGE_KEY] = _image_stats([v[2] for v in first_frames.values()])
         pq.write_table(pa.table(data_cols), tmp / DATA_PATH.format(chunk_index=0, file_index=0))
         ep_table = pa.table({k: [e[k] for e in episodes] for k in episodes[0]})
         pq.write_table(ep_table, tmp / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
@@ -189,7 +207,7 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
             "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
             "fps": fps, "splits": {"train": f"0:{len(ids)}"},
             "data_path": DATA_PATH, "video_path": None,
-            "features": {**vec_feats, **SCALAR_FEATURES},
+            "features": {**vec_feats, **image_feats, **SCALAR_FEATURES},
             "egozero": {"task": task, "store": str(store_path), "store_content_key": attrs.get("content_key", ""),
                         "frame": attrs.get("frame", ""), "point_names": point_names,
                         "repo_id": repo_id or f"egozero/{task}"},
@@ -201,6 +219,46 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return info
+
+
+IMAGE_KEY = "observation.images.aria_first_frame"
+
+
+def _first_frames(store_path: Path, attrs: dict, ep_attrs: dict, ids: list[str], cache_root: Path | None
+                  ) -> dict[str, tuple[bytes, tuple[int, int], np.ndarray]]:
+    """Source demonstration id -> (its first RGB frame as JPEG bytes, (H, W), the frame (H, W, 3) uint8)."""
+    import cv2
+
+    from .cache import CacheStore
+
+    if cache_root is None:
+        raise ValueError("the first frames come from the run cache: give its folder (cache_root)")
+    keys = attrs.get("episode_keys") or {}
+    cache = CacheStore(cache_root)
+    out = {}
+    for src in sorted({str(ep_attrs[e].get("source_episode", e)) for e in ids}):
+        key = keys.get(src, {}).get("ingest")
+        if key is None or not cache.has("ingest", key):
+            raise FileNotFoundError(f"{store_path}: episode {src}'s ingest entry is not in the cache {cache_root} "
+                                    "(rebuild it with `egozero dataset`, or export without --frames)")
+        rgb = np.asarray(cache.open("ingest", key).group["rgb"][0])
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if not ok:
+            raise RuntimeError(f"episode {src}: JPEG encoding of its first frame failed")
+        out[src] = (buf.tobytes(), rgb.shape[:2], rgb)
+    return out
+
+
+def _image_stats(frames: list[np.ndarray]) -> dict[str, list]:
+    """LeRobot's per-channel image statistics (each (3, 1, 1), values in [0, 1])."""
+    v = np.stack([f.astype(np.float64) / 255.0 for f in frames])  # (M, H, W, 3)
+    per = v.transpose(3, 0, 1, 2).reshape(3, -1)
+    stat = {"min": per.min(1), "max": per.max(1), "mean": per.mean(1), "std": per.std(1)}
+    for q in QUANTILES:
+        stat[f"q{int(round(q * 100)):02d}"] = np.quantile(per, q, axis=1)
+    res = {k: x.reshape(3, 1, 1).tolist() for k, x in stat.items()}
+    res["count"] = [int(len(frames))]
+    return res
 
 
 def _replace(tmp: Path, out: Path) -> None:
@@ -237,7 +295,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
         spec = layout.dataset_dir(args.task) / "task.toml"
         description = tomllib.loads(spec.read_text()).get("description") if spec.exists() else None
-        info = write_lerobot(store, out, description, args.repo_id)
+        info = write_lerobot(store, out, description, args.repo_id, cache_root=layout.cache, frames=args.frames,
+                             augmented=not args.unaugmented)
         print(f"wrote {out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes, "
               f"{info['total_frames']} frames (load: LeRobotDataset({info['egozero']['repo_id']!r}, root={str(out)!r}))")
     else:
@@ -254,4 +313,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--format", choices=("lerobot", "zarr"), default="lerobot")
     p.add_argument("--out", required=True, help="the folder to write (replaced)")
     p.add_argument("--repo-id", default=None, help="the repo id recorded in info.json (default egozero/<task>)")
+    p.add_argument("--frames", action="store_true",
+                   help="every step also carries its demonstration's first Aria frame (JPEG; ~50 kB per step at 512 px)")
+    p.add_argument("--unaugmented", action="store_true", help="the source demonstrations only, not their augmented copies")
     p.set_defaults(func=cmd_export)

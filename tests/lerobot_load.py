@@ -39,5 +39,7 @@ for name, i in (("first", 0), ("mid", len(ds) // 2), ("last", len(ds) - 1)):
     for k in ("observation.state", "action"):
         res[f"{name}/win/{k}"] = w[k].numpy()
         res[f"{name}/win/{k}_is_pad"] = w[f"{k}_is_pad"].numpy()
+if "observation.images.aria_first_frame" in ds.meta.features:
+    res["first/image"] = ds[0]["observation.images.aria_first_frame"].numpy()  # (3, H, W) in [0, 1]
 np.savez(out, **res)
 print(f"loaded {root}: {len(ds)} frames, {ds.num_episodes} episodes")

@@ -172,6 +172,23 @@ def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
     assert np.allclose(got["action_mean"], nxt.astype(np.float64).mean(0), atol=1e-6)
     assert len(all_actions) == len(nxt)
 
+    # --frames --unaugmented: the source demonstrations, each step with its first Aria frame
+    framed = tmp_path / "bread_frames"
+    assert cli_main(["export", "--task", "bread", "--root", str(project), "--out", str(framed), "--frames",
+                     "--unaugmented"]) == 0
+    npz2 = tmp_path / "loaded_frames.npz"
+    proc = subprocess.run([sys.executable, str(REPO / "tests" / "lerobot_load.py"), str(framed), "egozero/bread",
+                           str(npz2)], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got2 = np.load(npz2)
+    sources = sorted(e for e in ids if ep_attrs[e]["augmentation"] == "none")
+    assert int(got2["episodes"]) == len(sources)
+    from pipeline.cache import CacheStore
+
+    first = CacheStore(project / "cache").open("ingest", attrs["episode_keys"][sources[0]]["ingest"])["rgb"][0]
+    img = np.round(got2["first/image"].transpose(1, 2, 0) * 255.0)
+    assert img.shape == first.shape and np.abs(img - first).mean() < 3.0  # JPEG, quality 90
+
     native = tmp_path / "bread.zarr"
     assert cli_main(["export", "--task", "bread", "--root", str(project), "--format", "zarr", "--out", str(native)]) == 0
     attrs2, arrays2, _ = read_store(native)

@@ -71,12 +71,24 @@ def summary(manifest: dict[str, Any]) -> str:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
+    if not args.worker_memory:
+        return _cmd_dataset(args)
+    from .executors import MEMORY_ENV
+
+    before = os.environ.get(MEMORY_ENV)
+    os.environ[MEMORY_ENV] = args.worker_memory  # read where the LocalCluster starts; for this run only
+    try:
+        return _cmd_dataset(args)
+    finally:
+        if before is None:
+            os.environ.pop(MEMORY_ENV, None)
+        else:
+            os.environ[MEMORY_ENV] = before
+
+
+def _cmd_dataset(args: argparse.Namespace) -> int:
     from .runner import Runner
 
-    if args.worker_memory:
-        from .executors import MEMORY_ENV
-
-        os.environ[MEMORY_ENV] = args.worker_memory
     layout, spec, cfg = _config(args, dry_run=args.dry_run)
     if args.record and spec.simulated and not args.recordings and not args.dry_run:
         from .commands import recorder

@@ -103,4 +103,4 @@ bench: .venv/.installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 clean:
-	rm -rf cache recordings runs evals tables bench_out exports datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache
+	rm -rf cache recordings runs evals tables bench_out exports views datasets/*/*.zarr datasets/*/runs datasets/*/report datasets/*/report-* .pytest_cache

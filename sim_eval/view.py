@@ -175,30 +175,17 @@ def _ground_truth(recording: Path) -> dict[str, np.ndarray] | None:
 
 
 def _params(d: dict) -> Any:
+    """The EvalParams an evaluation ran with, from its report's ``params`` (typed by ``apply_fields``)."""
+    from pipeline.settings import apply_fields
+
     from .robot.rollout import EvalParams
 
-    def build(cls, v):
-        if dataclasses.is_dataclass(cls) and isinstance(v, dict):
-            hints = {f.name: f for f in dataclasses.fields(cls)}
-            kw = {}
-            for k, x in v.items():
-                if k not in hints:
-                    continue
-                default = getattr(cls(), k) if _default_ok(cls) else None
-                kw[k] = build(type(default), x) if dataclasses.is_dataclass(default) else (
-                    tuple(x) if isinstance(default, tuple) else x)
-            return cls(**kw)
-        return v
+    def flat(prefix: str, v: Any) -> dict[str, Any]:
+        if isinstance(v, dict):
+            return {k2: v2 for k, x in v.items() for k2, v2 in flat(f"{prefix}{k}.", x).items()}
+        return {prefix[:-1]: v}
 
-    return build(EvalParams, d)
-
-
-def _default_ok(cls) -> bool:
-    try:
-        cls()
-        return True
-    except TypeError:
-        return False
+    return apply_fields(EvalParams(), flat("", d), "the evaluation's params")
 
 
 def eval_recording(eval_dir: Path, episode: int, out: Path) -> dict[str, int]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterable, Iterator
 
-from .quiet import VERBOSE_ENV, native_output_silenced, quiet_logs
+from .quiet import VERBOSE_ENV, native_output_silenced, quiet_logs, verbose
 
 MEMORY_ENV = "EGOZERO_WORKER_MEMORY"  # a LocalCluster worker's memory limit ("2GB"); its nanny kills a worker past it
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
@@ -62,8 +62,7 @@ class DaskExecutor:
             memory = os.environ.get(MEMORY_ENV) or "auto"  # "auto": the machine's memory / workers
             self.cluster = LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=memory,
-                env={**WORKER_ENV, VERBOSE_ENV: os.environ.get(VERBOSE_ENV, "0")},
-                silence_logs=20 if os.environ.get(VERBOSE_ENV, "0") not in ("", "0") else 40,
+                env={**WORKER_ENV, VERBOSE_ENV: "1" if verbose() else "0"}, silence_logs=20 if verbose() else 40,
             )
             self.client = Client(self.cluster)
             self.name = f"local({n} workers)"

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import uuid
 from pathlib import Path
@@ -39,11 +38,12 @@ from typing import Any
 
 import numpy as np
 
+from .store import swap_in
+
 CODEBASE_VERSION = "v3.0"
 NOMINAL_FPS = 10
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 
 
 def _vector_features(point_names: list[str], action_keys: list[str], with_gravity: bool) -> dict[str, dict]:
@@ -140,7 +140,7 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
     vec_feats = _vector_features(point_names, action_keys, with_gravity)
     image_feats = {}
     if first_frames is not None:
-        h, w = next(iter(first_frames.values()))[1]
+        h, w = next(iter(first_frames.values()))[1].shape[:2]
         image_feats[IMAGE_KEY] = {"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channel"]}
 
     columns: dict[str, list[np.ndarray]] = {k: [] for k in vec_feats}
@@ -188,7 +188,7 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         if first_frames is not None:
             data_cols[IMAGE_KEY] = pa.StructArray.from_arrays(
                 [pa.array(images, pa.binary()), pa.array([None] * len(images), pa.string())], ["bytes", "path"])
-            stats[IMAGE_KEY] = _image_stats([v[2] for v in first_frames.values()])
+            stats[IMAGE_KEY] = _image_stats([rgb for _, rgb in first_frames.values()])
         pq.write_table(pa.table(data_cols), tmp / DATA_PATH.format(chunk_index=0, file_index=0))
         ep_table = pa.table({k: [e[k] for e in episodes] for k in episodes[0]})
         pq.write_table(ep_table, tmp / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
@@ -214,7 +214,7 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         }
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=2))
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats))
-        _replace(tmp, out)
+        swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -225,10 +225,8 @@ IMAGE_KEY = "observation.images.aria_first_frame"
 
 
 def _first_frames(store_path: Path, attrs: dict, ep_attrs: dict, ids: list[str], cache_root: Path | None
-                  ) -> dict[str, tuple[bytes, tuple[int, int], np.ndarray]]:
-    """Source demonstration id -> (its first RGB frame as JPEG bytes, (H, W), the frame (H, W, 3) uint8)."""
-    import cv2
-
+                  ) -> dict[str, tuple[bytes, np.ndarray]]:
+    """Source demonstration id -> (its first RGB frame as JPEG bytes, the frame (H, W, 3) uint8)."""
     from .cache import CacheStore
 
     if cache_root is None:
@@ -242,31 +240,27 @@ def _first_frames(store_path: Path, attrs: dict, ep_attrs: dict, ids: list[str],
             raise FileNotFoundError(f"{store_path}: episode {src}'s ingest entry is not in the cache {cache_root} "
                                     "(rebuild it with `egozero dataset`, or export without --frames)")
         rgb = np.asarray(cache.open("ingest", key).group["rgb"][0])
-        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 90])
-        if not ok:
-            raise RuntimeError(f"episode {src}: JPEG encoding of its first frame failed")
-        out[src] = (buf.tobytes(), rgb.shape[:2], rgb)
+        out[src] = (jpeg_bytes(rgb), rgb)
     return out
 
 
+def jpeg_bytes(rgb: np.ndarray, quality: int = 90) -> bytes:
+    """An RGB image (H, W, 3) uint8 as JPEG bytes."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError(f"JPEG encoding of a {rgb.shape} image failed")
+    return buf.tobytes()
+
+
 def _image_stats(frames: list[np.ndarray]) -> dict[str, list]:
-    """LeRobot's per-channel image statistics (each (3, 1, 1), values in [0, 1])."""
-    v = np.stack([f.astype(np.float64) / 255.0 for f in frames])  # (M, H, W, 3)
-    per = v.transpose(3, 0, 1, 2).reshape(3, -1)
-    stat = {"min": per.min(1), "max": per.max(1), "mean": per.mean(1), "std": per.std(1)}
-    for q in QUANTILES:
-        stat[f"q{int(round(q * 100)):02d}"] = np.quantile(per, q, axis=1)
-    res = {k: x.reshape(3, 1, 1).tolist() for k, x in stat.items()}
+    """LeRobot's per-channel image statistics (each (3, 1, 1), values in [0, 1]) of the frames (H, W, 3)
+    uint8, from every 8th pixel along each axis (LeRobot samples images for its statistics too)."""
+    pixels = np.concatenate([f[::8, ::8].reshape(-1, 3) for f in frames]) / 255.0
+    res = {k: np.reshape(v, (3, 1, 1)).tolist() for k, v in feature_stats(pixels).items() if k != "count"}
     res["count"] = [int(len(frames))]
     return res
-
-
-def _replace(tmp: Path, out: Path) -> None:
-    old = out.parent / f".{out.name}.old-{uuid.uuid4().hex}"
-    if out.exists():
-        os.rename(out, old)
-    os.rename(tmp, out)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def write_zarr(store_path: Path, out: Path) -> None:
@@ -277,7 +271,7 @@ def write_zarr(store_path: Path, out: Path) -> None:
     tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex}"
     try:
         shutil.copytree(store_path, tmp)
-        _replace(tmp, out)
+        swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -291,11 +285,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.format == "lerobot":
-        import tomllib
+        from .tasks import load_task
 
-        spec = layout.dataset_dir(args.task) / "task.toml"
-        description = tomllib.loads(spec.read_text()).get("description") if spec.exists() else None
-        info = write_lerobot(store, out, description, args.repo_id, cache_root=layout.cache, frames=args.frames,
+        info = write_lerobot(store, out, load_task(layout, args.task).description or None, args.repo_id, cache_root=layout.cache, frames=args.frames,
                              augmented=not args.unaugmented)
         print(f"wrote {out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes, "
               f"{info['total_frames']} frames (load: LeRobotDataset({info['egozero']['repo_id']!r}, root={str(out)!r}))")

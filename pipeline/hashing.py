@@ -132,7 +132,7 @@ def code_fingerprint(module: str) -> str:
         return memo[1]
     followed = PROJECT_PACKAGES | {module.split(".")[0]}
     seen: dict[str, str] = {}
-    stats: list[tuple[Path, str]] = []
+    covered: list[tuple[Path, str]] = []
     todo = [module]
     while todo:
         name = todo.pop()
@@ -142,13 +142,13 @@ def code_fingerprint(module: str) -> str:
         if path is None:
             raise ImportError(f"cannot locate the source of module {name!r} for fingerprinting")
         seen[name] = _digest(path)
-        stats.append((path, seen[name]))
+        covered.append((path, seen[name]))
         memo_key = (name, seen[name], followed)
         if memo_key not in _IMPORTS:  # each file parsed once per process (stages share most imports)
             _IMPORTS[memo_key] = _imports_of(name, path, followed)
         todo.extend(_IMPORTS[memo_key])
     fp = hash_parts(sorted(seen.items()))
-    _FINGERPRINTS[module] = (stats, fp)
+    _FINGERPRINTS[module] = (covered, fp)
     return fp
 
 

@@ -32,9 +32,10 @@ def quiet_logs() -> None:
 
 @contextlib.contextmanager
 def native_output_silenced() -> Iterator[None]:
-    """Within the block, what native code writes to file descriptors 1 and 2 goes to a temporary file;
-    verbose, it is written back afterwards. Python's own prints are flushed first and are silenced too,
-    so keep the block to the native call."""
+    """Within the block, whatever is written to file descriptors 1 and 2 (native code's output, and
+    Python's own prints, flushed first) goes to a temporary file that is then dropped; verbose, nothing is
+    redirected. The executors run every task in such a block (``executors.Quietly``): a task reports by
+    its result, never by printing."""
     if verbose():
         yield
         return

@@ -363,7 +363,7 @@ class Runner:
     # -- per-episode stages between two fan-ins
     def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar) -> None:
         futures = []
-        meta: dict[Any, tuple[str, str, str]] = {}  # future's key -> (stage, episode, entry key)
+        meta: dict[int, tuple[str, str, str]] = {}  # id(future) -> (stage, episode, entry key)
         handles: dict[tuple[str, str], Any] = {}
         for name in names:
             st, info = self.dag[name], self.info[name]
@@ -397,7 +397,7 @@ class Runner:
                 fut = ex.submit(run_episode_task, self.cfg.cache_root, self.cfg.dag_ref, name, eid, key,
                                 info.params, ups, src, force, self.context, *deps, key=f"{name}|{eid}|{key[:10]}|{uuid.uuid4().hex[:8]}")
                 handles[(name, eid)] = fut
-                meta[fut.key if hasattr(fut, "key") else id(fut)] = (name, eid, key)
+                meta[id(fut)] = (name, eid, key)
                 futures.append(fut)
         if not futures:
             return
@@ -410,7 +410,7 @@ class Runner:
                 r = fut.result()
             except Exception as e:  # noqa: BLE001 - the task never returned (its worker died each time it ran
                 # it: killed for memory, a crash in native code), or an upstream task of it did
-                name, eid, key = meta[fut.key if hasattr(fut, "key") else id(fut)]
+                name, eid, key = meta[id(fut)]
                 r = {"stage": name, "episode": eid, "key": key, "status": "failed", "drop": None,
                      "error": lost_task_error(e)}
                 lost.append((name, eid))
@@ -508,11 +508,12 @@ def _store_key(path: Path) -> str | None:
 
 def lost_task_error(e: BaseException) -> str:
     """The error of a task that never returned a result."""
-    name = type(e).__name__
-    if name == "KilledWorker":
+    from distributed import KilledWorker
+
+    if isinstance(e, KilledWorker):
         return (f"worker lost: every worker that ran it died ({e}); a worker is killed when it passes its "
                 "memory limit (--worker-memory), or by a crash in native code")
-    return f"{name}: {e}"
+    return f"{type(e).__name__}: {e}"
 
 
 def write_manifest(dataset_dir: Path, manifest: dict[str, Any], started: datetime) -> Path:

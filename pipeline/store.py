@@ -30,13 +30,13 @@ def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dic
         for eid, (arrays, attrs) in sorted(episodes.items()):
             write_group(tmp / "episodes" / eid, arrays, attrs)
         root.attrs.update(root_attrs)
-        _swap_in(tmp, path)
+        swap_in(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-def _swap_in(tmp: Path, path: Path, tries: int = 20) -> None:
+def swap_in(tmp: Path, path: Path, tries: int = 20) -> None:
     """Rename ``tmp`` onto ``path``, moving the present one aside first. Two runs publishing at once (the
     same content key, so the same content) both end with a whole store at ``path``: if the other one moved
     or replaced it in between, move again."""

@@ -43,6 +43,7 @@ class TaskSpec:
     dag: str = DEFAULT_DAG
     simulated: bool = True
     params: dict[str, Any] = field(default_factory=dict)
+    description: str = ""  # what the task is, in words (an export's task string)
 
     def param_sets(self) -> list[str]:
         import json
@@ -61,4 +62,4 @@ def load_task(layout: Layout, task: str) -> TaskSpec:
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
     return TaskSpec(name=task, dag=doc.get("dag", DEFAULT_DAG), simulated=bool(doc.get("simulated", True)),
-                    params=dict(doc.get("params", {})))
+                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")))

@@ -28,7 +28,6 @@ the scene's phone pose), ``world/tcp`` and ``world/tcp_command`` the TCP and com
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -38,29 +37,19 @@ import numpy as np
 GREEN, RED, GREY = (40, 200, 60), (230, 40, 40), (160, 160, 160)
 
 
-def _rr():
-    try:
-        import rerun as rr
-    except ImportError as e:  # pragma: no cover - a declared dependency
-        raise RuntimeError("egozero view needs rerun-sdk (a declared dependency: `make setup`)") from e
-    return rr
-
-
 def _jpeg(rgb: np.ndarray):
-    import cv2
+    import rerun as rr
 
-    rr = _rr()
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 85])
-    if not ok:
-        raise RuntimeError("JPEG encoding failed")
-    return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+    from pipeline.export import jpeg_bytes
+
+    return rr.EncodedImage(contents=jpeg_bytes(rgb, 85), media_type="image/jpeg")
 
 
 def _ellipsoids(centres: np.ndarray, cov: np.ndarray, sigmas: float = 2.0):
     """rerun Ellipsoids3D of ``cov`` (N, 3, 3) at ``centres`` (N, 3): half sizes ``sigmas`` standard deviations."""
     from scipy.spatial.transform import Rotation
 
-    rr = _rr()
+    import rerun as rr
     half, quats = [], []
     for C in cov:
         w, V = np.linalg.eigh(0.5 * (C + C.T))
@@ -92,7 +81,7 @@ def _entries(root: Path, task: str, episode: str, store: str) -> dict[str, Any]:
 
 def demo_recording(root: Path, task: str, episode: str, out: Path, store: str = "dataset.zarr") -> dict[str, int]:
     """Write demonstration ``episode`` of ``task`` to ``out`` (.rrd). Returns {entity: frames logged}."""
-    rr = _rr()
+    import rerun as rr
     e = _entries(root, task, episode, store)
     ing, fus, act, trk = e["ingest"], e["hand_fusion"], e["actions"], e["tracking"]
     epi, tri = e["epipolar_filter"], e["triangulate"]
@@ -197,7 +186,7 @@ def eval_recording(eval_dir: Path, episode: int, out: Path) -> dict[str, int]:
     from .robot.phone import sensor_images
     from .robot.rollout import make_scene
 
-    rr = _rr()
+    import rerun as rr
     eval_dir = Path(eval_dir)
     rep_path, ep_path = eval_dir / "report.json", eval_dir / "episodes" / f"ep{episode:03d}.json"
     for p in (rep_path, ep_path):

@@ -29,7 +29,8 @@ ds = LeRobotDataset(repo_id, root=root)
 win = LeRobotDataset(repo_id, root=root, delta_timestamps={
     "observation.state": [-0.2, -0.1, 0.0], "action": [0.0, 0.1, 0.2]})
 res = {"len": np.array(len(ds)), "episodes": np.array(ds.num_episodes), "fps": np.array(ds.fps),
-       "action_mean": np.asarray(ds.meta.stats["action"]["mean"])}
+       "action_mean": np.asarray(ds.meta.stats["action"]["mean"]),
+       "action_count": np.asarray(ds.meta.stats["action"]["count"])}
 for name, i in (("first", 0), ("mid", len(ds) // 2), ("last", len(ds) - 1)):
     s = ds[i]
     for k in ("observation.environment_state", "observation.state", "action", "episode_index", "frame_index"):

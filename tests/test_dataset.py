@@ -152,7 +152,6 @@ def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
     ids = sorted(arrays)
     lengths = [len(arrays[e]["actions"]) for e in ids]
     assert int(got["len"]) == sum(lengths) and int(got["episodes"]) == len(ids) and int(got["fps"]) == 10
-    all_actions = np.concatenate([arrays[e]["actions"] for e in ids])
     starts = np.cumsum([0] + lengths)
     for name, i in (("first", 0), ("mid", sum(lengths) // 2), ("last", sum(lengths) - 1)):
         ep = int(np.searchsorted(starts, i, side="right") - 1)
@@ -170,7 +169,7 @@ def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
         assert got[f"{name}/win/action_is_pad"].tolist() == [t + d >= lengths[ep] for d in (0, 1, 2)]
     nxt = np.concatenate([np.concatenate([arrays[e]["actions"][1:], arrays[e]["actions"][-1:]]) for e in ids])
     assert np.allclose(got["action_mean"], nxt.astype(np.float64).mean(0), atol=1e-6)
-    assert len(all_actions) == len(nxt)
+    assert int(got["action_count"][0]) == len(nxt)  # the statistics cover every step
 
     # --frames --unaugmented: the source demonstrations, each step with its first Aria frame
     framed = tmp_path / "bread_frames"

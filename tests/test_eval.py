@@ -125,9 +125,8 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
     img = static["/phone/image"]["EncodedImage:blob"]
     import cv2
 
-    from sim_eval.robot.rollout import EvalParams as _EP
     phone = cv2.imdecode(img.astype(np.uint8).reshape(-1), cv2.IMREAD_COLOR)
-    assert phone.shape == (_EP().scene.phone.height, _EP().scene.phone.width, 3) and phone.std() > 5
+    assert phone.shape == (p.scene.phone.height, p.scene.phone.width, 3) and phone.std() > 5
 
 
 def test_eval_sets_reach_nested_parameters():

@@ -477,33 +477,40 @@ class Runner:
                   and not results[last][e].get("drop")}
         provenance = {n: {"fingerprint": self.info[n].fingerprint, "params": self.info[n].params_canon}
                       for n in self.dag.names}
-        content_key = hash_parts("publish", provenance, sorted((e, r["key"]) for e, r in finals.items()))
+        # how the store is made (code, parameters, inputs): it decides whether the store is rewritten; its
+        # content_key (pipeline.store.content_key) is a digest of what it holds, which trainings key on
+        build_key = hash_parts("publish", provenance, sorted((e, r["key"]) for e, r in finals.items()))
         store_path = self.dataset_dir / self.cfg.store_name
         if not finals:  # every episode failed or was dropped: keep whatever store there is
             return {"path": str(store_path), "content_key": None, "episodes": 0, "written": False,
                     "reason": "no episode reached the last stage: the store was not written"}
-        if _store_key(store_path) == content_key:
-            return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": False}
+        old = _store_keys(store_path)
+        if old["build_key"] == build_key:
+            return {"path": str(store_path), "content_key": old["content_key"], "episodes": len(finals),
+                    "written": False}
         entries = {e: {n: self.store.open(n, results[n][e]["key"]) for n in self.dag.names
                        if e in results[n] and results[n][e].get("key")} for e in finals}
         task_level = {n: self.store.open(n, results[n][TASK_LEVEL]["key"]) for n in self.dag.names
                       if TASK_LEVEL in results[n] and results[n][TASK_LEVEL]["status"] in ("computed", "cached")}
         dropped = {e: {"stage": n, "reason": results[n][e]["drop"]} for n in self.dag.names
                    for e in eids if results[n].get(e, {}).get("drop")}
-        attrs = {"task": self.cfg.task, "content_key": content_key, "provenance": provenance,
+        attrs = {"task": self.cfg.task, "build_key": build_key, "provenance": provenance,
                  "episode_keys": {e: {n: ent.key for n, ent in es.items()} for e, es in entries.items()},
                  "dropped": dropped, "versions": library_versions()}
         self.dag.publish(store_path, entries, task_level, attrs)
-        return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": True}
+        content_key = _store_keys(store_path)["content_key"]
+        return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": True,
+                "content_changed": content_key != old["content_key"]}
 
 
-def _store_key(path: Path) -> str | None:
+def _store_keys(path: Path) -> dict[str, str | None]:
     import zarr
 
     try:
-        return zarr.open_group(str(path), mode="r").attrs.get("content_key")
+        attrs = zarr.open_group(str(path), mode="r").attrs
+        return {"build_key": attrs.get("build_key"), "content_key": attrs.get("content_key")}
     except Exception:  # noqa: BLE001 - no store yet, or an unreadable one: rewrite it
-        return None
+        return {"build_key": None, "content_key": None}
 
 
 def lost_task_error(e: BaseException) -> str:

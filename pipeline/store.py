@@ -15,20 +15,39 @@ from typing import Any
 import numpy as np
 
 from .cache import write_group
+from .hashing import hash_parts
 import zarr
+
+
+# root attributes that say how a store was made, not what it holds: left out of its content key
+BUILD_ATTRS = ("content_key", "build_key", "provenance", "episode_keys", "versions")
+
+
+def content_key(records: dict[str, dict[str, Any]], episode_attrs: dict[str, dict[str, Any]],
+                root_attrs: dict[str, Any]) -> str:
+    """A store's content key: the digest of what it holds (every episode's arrays, by their digests, and
+    attributes; the root attributes but ``BUILD_ATTRS``), not of how it was made. A stage edit that changes no
+    output (a refactor, a speed-up) keeps it, so the policies trained on the store stay valid."""
+    return hash_parts("store-content", sorted((e, r, episode_attrs[e]) for e, r in records.items()),
+                      {k: v for k, v in root_attrs.items() if k not in BUILD_ATTRS})
 
 
 def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],
                 root_attrs: dict[str, Any]) -> None:
-    """Write ``episodes`` (id -> (arrays, attrs)) and ``root_attrs`` to ``path``, replacing it atomically."""
+    """Write ``episodes`` (id -> (arrays, attrs)) and ``root_attrs`` to ``path``, replacing it atomically.
+    The root attribute ``content_key`` is computed here (``content_key``) unless ``root_attrs`` gives one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex}"
     try:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         root.create_group("episodes")
+        records = {}
         for eid, (arrays, attrs) in sorted(episodes.items()):
-            write_group(tmp / "episodes" / eid, arrays, attrs)
+            records[eid] = write_group(tmp / "episodes" / eid, arrays, attrs)
+        if "content_key" not in root_attrs:
+            root_attrs = {**root_attrs, "content_key": content_key(records, {e: a for e, (_, a) in episodes.items()},
+                                                                   root_attrs)}
         root.attrs.update(root_attrs)
         swap_in(tmp, path)
     except BaseException:

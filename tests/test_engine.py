@@ -18,6 +18,7 @@ from engine_helpers import (copy_toy_package, counts, make_project, newest, run,
 from pipeline.cache import CacheStore
 from pipeline.cli import main as cli_main
 from pipeline.hashing import canonical_json, code_fingerprint, hash_parts
+from pipeline.store import read_store
 
 STAGES = ["load", "scale", "smooth", "stats", "finish"]
 
@@ -66,15 +67,27 @@ def test_dry_run_says_what_and_why_without_computing(tmp_path, capsys):
 
 
 def test_editing_a_stage_recomputes_it_and_its_downstream(tmp_path):
+    """A code edit recomputes the stage and what follows; the store's content key follows the data only: an
+    edit that changes no output (x 1.0) keeps it (the policies trained on it stay valid), one that does (x 2.0)
+    changes it. The store is rewritten both times, with the new provenance."""
     pkg = copy_toy_package(tmp_path / "pkg")
     root = make_project(tmp_path / "proj", 3)
     assert run_subprocess(root, pkg).returncode == 0
+    store = root / "datasets" / "toy" / "dataset.zarr"
+    key0, build0 = (read_store(store)[0][k] for k in ("content_key", "build_key"))
     smooth = pkg / "toy_dag" / "smooth.py"
-    smooth.write_text(smooth.read_text().replace("mode=\"same\")", "mode=\"same\") * 1.0"))
+    source = smooth.read_text()
+    smooth.write_text(source.replace("mode=\"same\")", "mode=\"same\") * 1.0"))
     r = run_subprocess(root, pkg)
     assert r.returncode == 0, r.stderr
-    assert counts(newest(root)) == {"load": (0, 3), "scale": (0, 3), "smooth": (3, 0), "stats": (3, 0),
-                                    "finish": (3, 0)}
+    m = newest(root)
+    assert counts(m) == {"load": (0, 3), "scale": (0, 3), "smooth": (3, 0), "stats": (3, 0), "finish": (3, 0)}
+    attrs = read_store(store)[0]
+    assert m["published"]["written"] and not m["published"]["content_changed"]
+    assert attrs["content_key"] == key0 and attrs["build_key"] != build0
+    smooth.write_text(source.replace("mode=\"same\")", "mode=\"same\") * 2.0"))
+    assert run_subprocess(root, pkg).returncode == 0
+    assert newest(root)["published"]["content_changed"] and read_store(store)[0]["content_key"] != key0
 
 
 def test_fingerprint_follows_project_imports(tmp_path, monkeypatch):

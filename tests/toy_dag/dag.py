@@ -9,7 +9,7 @@ from .stats import stats
 
 
 def publish(path, entries, task_level, attrs):
-    eps = {e: ({"z": es["finish"]["z_centred"]}, {"keys": {n: ent.key for n, ent in es.items()}})
+    eps = {e: ({"z": es["finish"]["z_centred"]}, {"length": int(es["finish"]["z_centred"].shape[0])})
            for e, es in entries.items()}
     write_store(path, eps, {**attrs, "mean": float(task_level["stats"]["mean"][0])})
 

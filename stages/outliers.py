@@ -5,6 +5,10 @@ to the point. Over demonstrations, threshold_n = median_n + ``k`` * MAD_n (norma
 demonstration is dropped when ``min_points`` or more of its points exceed their threshold (the release:
 k = 1, 2 points). Every rejection is listed with its reason.
 
+The rule needs a sample: below ``min_demonstrations`` the median and MAD of so few distances say little (the
+MAD's standard error is about 0.8 / sqrt(D) of itself; with 3 demonstrations and k = 1 a good one goes out by
+chance), so it keeps every demonstration and says so (task-level attrs ``skipped``, the dataset report).
+
 Outputs: per episode distances (N,) and exceed (N,); task level: thresholds (N,), median (N,), mad (N,),
 attrs rejected {episode: reason}.
 """
@@ -24,6 +28,8 @@ class MadParams:
     k: float = 1.0
     min_points: int = 2
     enabled: bool = True
+    # not in the paper (its datasets hold 100+ demonstrations): below this the rule keeps every demonstration
+    min_demonstrations: int = 10
 
 
 def grasp_midpoint(actions: np.ndarray, first_grasp: int | None) -> np.ndarray:
@@ -48,9 +54,13 @@ def outliers(inputs, params: MadParams) -> dict[str, Output]:
                                     - grasp_midpoint(inputs[e]["episode"]["actions"],
                                                      inputs[e]["episode"].attrs["first_grasp"]), axis=1)
                      for e in eids]).reshape(len(eids), len(names))
-    if params.enabled and len(eids) >= 3:
+    skipped = None
+    if params.enabled and len(eids) >= max(params.min_demonstrations, 3):
         rejected, exceed, thr, mad = mad_reject(dist, params.k, params.min_points)
     else:
+        if params.enabled:
+            skipped = (f"MAD rule not applied: {len(eids)} demonstrations < outliers.min_demonstrations = "
+                       f"{params.min_demonstrations}; every demonstration kept")
         rejected, exceed = np.zeros(len(eids), bool), np.zeros_like(dist, bool)
         thr, mad = np.full(len(names), np.inf), np.zeros(len(names))
     out, reasons = {}, {}
@@ -61,6 +71,9 @@ def outliers(inputs, params: MadParams) -> dict[str, Output]:
             why = f"MAD rule: {int(exceed[i].sum())} points beyond median + {params.k} MAD ({'; '.join(pts)})"
             reasons[e] = why
         out[e] = Output(arrays={"distance": dist[i], "exceed": exceed[i]}, drop=why)
+    attrs = {"rejected": reasons, "episodes": len(eids), "point_names": names}
+    if skipped:  # only then: a store built where the rule applies keeps its content key
+        attrs["skipped"] = skipped
     out[TASK_LEVEL] = Output(arrays={"threshold": thr, "median": np.median(dist, 0) if len(eids) else thr, "mad": mad},
-                             attrs={"rejected": reasons, "episodes": len(eids), "point_names": names})
+                             attrs=attrs)
     return out

@@ -73,6 +73,16 @@ def summarise(figures: dict[str, dict[str, Any]], dropped: dict[str, dict[str, s
     return out
 
 
+def fan_in_notes(task_level: dict[str, Any]) -> list[str]:
+    """What the fan-in rules say they did not do: ``outliers`` skipped, ``shapes`` objects without a shape."""
+    notes = []
+    if "outliers" in task_level and task_level["outliers"].attrs.get("skipped"):
+        notes.append(task_level["outliers"].attrs["skipped"])
+    if "shapes" in task_level:
+        notes += [f"{o}: {why}" for o, why in sorted(task_level["shapes"].attrs.get("unshaped", {}).items())]
+    return notes
+
+
 def markdown(task: str, s: dict[str, Any]) -> str:
     lines = [f"## Dataset report: {task}", "",
              f"{s['episodes_kept']} of {s['episodes_total']} demonstrations kept ({100 * s['kept_fraction']:.0f} %)", "",
@@ -88,6 +98,8 @@ def markdown(task: str, s: dict[str, Any]) -> str:
         if f:
             lines.append(f"| {label} | {f['median']:.2f} | {f['mean']:.2f} | {f['p90']:.2f} | {f['max']:.2f} | "
                          f"{'' if d is None else format(d['median'], '.2f')} |")
+    if s.get("notes"):
+        lines += ["", "Rules not applied:", ""] + [f"- {n}" for n in s["notes"]]
     if s["dropped"]:
         lines += ["", "Dropped demonstrations:", ""]
         lines += [f"- {e} (at {d['stage']}): {d['reason']}" for e, d in sorted(s["dropped"].items())]
@@ -173,6 +185,9 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
                 {**base, "augmentation": a})
     total = len(set(entries) | set(attrs.get("dropped", {})))
     summary = summarise(figures, attrs.get("dropped", {}), total)
+    notes = fan_in_notes(task_level)
+    if notes:  # a rule that did not apply (too few demonstrations) says so
+        summary["notes"] = notes
     out_attrs = {**attrs, "point_names": names, "frame": FRAME, "action_keys": ACTION_KEYS,
                  "report": summary}
     if "outliers" in task_level:

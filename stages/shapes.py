@@ -8,7 +8,10 @@ than each point alone.
 The mean shape is learnt from the demonstrations themselves (no ground truth): per object (the prefix of a
 point name, ``oven/top_fl`` -> ``oven``), generalised Procrustes alignment of the demonstrations in which
 all of its points triangulated, then the per-point median. Objects with fewer than 3 points (a fruit's
-top) have no shape: their failures still fail the demonstration.
+top) have no shape: their failures still fail the demonstration. Nor has an object measured whole in fewer
+than ``min_demonstrations`` demonstrations (a lab's first few recordings): a median over so few tolerates
+hardly any bad one, so its points stay as measured and the task-level attrs ``unshaped`` (and the dataset
+report) say so.
 
 Stage outputs: object_points (N, 3) first camera frame, completed (N,) bool (points placed by the shape),
 residual_m (N,) each measured point's distance from the fitted shape (NaN: not measured or no shape). A
@@ -39,6 +42,9 @@ class ShapeParams:
     # every point of a fitted object takes the fit's position: the rigid fit over the agreeing points
     # averages their errors (measured: bread 8.6 -> 8.0 mm, oven 14.4 -> 11.6 mm). False: only the replaced
     refit: bool = True
+    # not in the paper (it has no shapes): the fewest demonstrations, each with all of an object's points, that
+    # its mean shape is learnt from; a per-point median over 3 stands one bad one
+    min_demonstrations: int = 3
 
 
 @dataclass
@@ -63,10 +69,11 @@ def objects_of(names: list[str]) -> dict[str, list[int]]:
     return objects
 
 
-def object_shapes(point_sets: np.ndarray, names: list[str], iterations: int = 5) -> dict[str, ObjectShape]:
+def object_shapes(point_sets: np.ndarray, names: list[str], iterations: int = 5,
+                  min_demonstrations: int = 3) -> dict[str, ObjectShape]:
     """Mean shapes from ``point_sets`` (E, N, 3), the demonstrations' points in any frames (NaN: not measured),
     named ``names`` (N,). Per object, only the demonstrations that measured all its points count; objects with
-    fewer than 3 points, or fewer than 3 such demonstrations, get no shape."""
+    fewer than 3 points, or fewer than ``min_demonstrations`` (at least 3) such demonstrations, get no shape."""
     point_sets = np.asarray(point_sets, float)
     out = {}
     for obj, idx in objects_of(names).items():
@@ -74,7 +81,7 @@ def object_shapes(point_sets: np.ndarray, names: list[str], iterations: int = 5)
             continue
         P = point_sets[:, idx]  # (E, n, 3)
         P = P[np.isfinite(P).all(axis=(1, 2))]
-        if len(P) < 3:
+        if len(P) < max(min_demonstrations, 3):
             continue
         mean = P[0] - P[0].mean(0)
         for _ in range(iterations):
@@ -161,7 +168,14 @@ def shapes(inputs, params: ShapeParams) -> dict[str, Output]:
     pts = np.array([inputs[e]["triangulate"]["object_points"] for e in eids], float).reshape(len(eids), len(names), 3)
     ok = np.array([inputs[e]["triangulate"]["ok"] for e in eids], bool).reshape(len(eids), len(names))
     pts = np.where(ok[..., None], pts, np.nan)
-    objs = object_shapes(pts, names) if params.enabled else {}
+    objs = object_shapes(pts, names, min_demonstrations=params.min_demonstrations) if params.enabled else {}
+    unshaped = {}
+    if params.enabled:
+        for obj, idx in objects_of(names).items():
+            whole = int(np.isfinite(pts[:, idx]).all(axis=(1, 2)).sum())
+            if len(idx) >= 3 and obj not in objs:
+                unshaped[obj] = (f"no mean shape: all its points measured in {whole} demonstrations < "
+                                 f"shapes.min_demonstrations = {params.min_demonstrations}; points kept as measured")
     out = {}
     for i, e in enumerate(eids):
         done, replaced, residual = complete(pts[i], ok[i].astype(float), objs, params)
@@ -177,7 +191,8 @@ def shapes(inputs, params: ShapeParams) -> dict[str, Output]:
     shape_arr = np.full((len(names), 3), np.nan)
     for sh in objs.values():
         shape_arr[sh.indices] = sh.points
-    out[TASK_LEVEL] = Output(arrays={"shape": shape_arr},
-                             attrs={"objects": {o: sh.demonstrations for o, sh in objs.items()}, "point_names": names,
-                                    "episodes": len(eids)})
+    attrs = {"objects": {o: sh.demonstrations for o, sh in objs.items()}, "point_names": names, "episodes": len(eids)}
+    if unshaped:  # only then: a store whose objects all have shapes keeps its content key
+        attrs["unshaped"] = unshaped
+    out[TASK_LEVEL] = Output(arrays={"shape": shape_arr}, attrs=attrs)
     return out

@@ -30,7 +30,7 @@ def project(tmp_path_factory):
 
 def _run(root: Path, *args: str) -> dict:
     rc = cli_main(["dataset", "--task", "bread", "--root", str(root), "--no-record", "--scheduler", "sync",
-                   "--quiet", "--set", "outliers.enabled=false", *args])
+                   "--quiet", *args])
     assert rc == 0
     return json.loads(manifests(root / "datasets" / "bread")[-1].read_text())
 
@@ -58,6 +58,10 @@ def test_dataset_store_contract_and_figures(project):
         assert np.allclose(arr["gravity"], R_aug @ arrays[src]["gravity"], atol=1e-6)
         assert np.isclose(np.linalg.norm(arr["gravity"]), 1.0, atol=1e-6)
         assert aug != "none" or arr["gravity"][1] > 0.3  # the head camera looks forward and down: gravity points image-down (+y)
+    # 4 demonstrations: the MAD rule needs 10 (outliers.min_demonstrations) and says it kept them all
+    assert any(n.startswith("MAD rule not applied: 4 demonstrations") for n in attrs["report"]["notes"])
+    assert not attrs["outliers"]["rejected"]
+    assert "Rules not applied" in (project / "datasets" / "bread" / "report" / "summary.md").read_text()
     fig = attrs["report"]["figures"]
     # loose bounds that still fail on a broken stage (the acceptance figures come from `make bench`)
     assert fig["triangulation_error_mm"]["median"] < 30.0

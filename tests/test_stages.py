@@ -224,6 +224,63 @@ def test_mad_rule_rejects_the_planted_demonstration():
     assert exceed[7, :3].all()
 
 
+class _Entry(dict):
+    """A cache entry as a stage sees it: arrays by name, and attrs."""
+
+    def __init__(self, arrays, attrs):
+        super().__init__(arrays)
+        self.attrs = attrs
+
+
+def _episode_inputs(dist: np.ndarray) -> dict:
+    """Fan-in inputs for ``outliers``: demonstration d's point n at distance dist[d, n] from its grasp."""
+    inputs = {}
+    for d, row in enumerate(dist):
+        acts = np.zeros((5, 7))
+        acts[:, :3] = [0.0, 0.0, 0.5]  # thumb and index together: the grasp midpoint is (0, 0, 0.5)
+        acts[:, 3:6] = [0.0, 0.0, 0.5]
+        pts = np.array([[r, 0.0, 0.5] for r in row])
+        inputs[f"ep{d:04d}"] = {"episode": _Entry({"object_points": pts, "actions": acts},
+                                                  {"point_names": [f"p{n}" for n in range(dist.shape[1])],
+                                                   "first_grasp": 2})}
+    return inputs
+
+
+def test_fan_in_rules_below_their_minimum_keep_every_demonstration_and_say_so():
+    """A lab's first 3 recordings: the MAD rule (k = 1) would drop good ones by chance; below
+    outliers.min_demonstrations it keeps them and says why. From 10 on it runs and catches a planted one."""
+    from pipeline.stage import TASK_LEVEL
+    from stages.outliers import MadParams, outliers
+    from stages.shapes import shapes
+
+    rng = np.random.default_rng(5)
+    dist = 0.3 + rng.normal(0, 0.01, (3, 6))
+    forced = outliers.fn(_episode_inputs(dist), MadParams(min_demonstrations=3))
+    assert sum(o.drop is not None for e, o in forced.items() if e != TASK_LEVEL) >= 1  # what happened to that lab
+    out = outliers.fn(_episode_inputs(dist), MadParams())
+    assert all(o.drop is None for o in out.values())
+    assert out[TASK_LEVEL].attrs["skipped"].startswith("MAD rule not applied: 3 demonstrations < ")
+    dist = 0.3 + rng.normal(0, 0.01, (12, 6))
+    dist[4] += 0.2
+    out = outliers.fn(_episode_inputs(dist), MadParams())
+    assert out["ep0004"].drop and "skipped" not in out[TASK_LEVEL].attrs
+    # mean shapes: an object measured whole in fewer demonstrations than the minimum gets none and is named
+    names = ["box/a", "box/b", "box/c", "box/d"]
+    layout = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.08, 0], [0.05, 0.05, 0.03]])
+
+    def tri(n):
+        return {f"ep{d:04d}": {"triangulate": _Entry({"object_points": layout + [0, 0, 0.5 + 0.01 * d],
+                                                      "ok": np.ones(4, bool)}, {"point_names": names, "failed": []})}
+                for d in range(n)}
+
+    few = shapes.fn(tri(2), ShapeParams())
+    assert "no mean shape: all its points measured in 2 demonstrations" in few[TASK_LEVEL].attrs["unshaped"]["box"]
+    assert np.isnan(few[TASK_LEVEL].arrays["shape"]).all()
+    enough = shapes.fn(tri(4), ShapeParams())
+    assert "unshaped" not in enough[TASK_LEVEL].attrs and np.isfinite(enough[TASK_LEVEL].arrays["shape"]).all()
+    assert not shapes.fn(tri(4), ShapeParams(min_demonstrations=5))[TASK_LEVEL].attrs["objects"]
+
+
 def test_augmented_copies_move_points_and_actions_rigidly_and_reproducibly():
     rng = np.random.default_rng(4)
     pts, acts = rng.normal(size=(9, 3)), np.c_[rng.normal(size=(20, 6)), np.sign(rng.normal(size=20))]

@@ -239,7 +239,7 @@ def _first_frames(store_path: Path, attrs: dict, ep_attrs: dict, ids: list[str],
         if key is None or not cache.has("ingest", key):
             raise FileNotFoundError(f"{store_path}: episode {src}'s ingest entry is not in the cache {cache_root} "
                                     "(rebuild it with `egozero dataset`, or export without --frames)")
-        rgb = np.asarray(cache.open("ingest", key).group["rgb"][0])
+        rgb = np.asarray(cache.open("ingest", key)["first_rgb"])
         out[src] = (jpeg_bytes(rgb), rgb)
     return out
 

@@ -372,7 +372,7 @@ class Runner:
                 if any(p is None for p in prev):
                     continue  # that episode failed before a fan-in, or a fan-in left it out
                 ups = {u: p["key"] for u, p in zip(st.upstream, prev)}
-                src = by_id[eid] if not st.upstream or st.sidecars else None
+                src = by_id[eid] if not st.upstream or st.sidecars or st.reads_recording else None
                 key = episode_key(info, ups, src)
                 self.key_cache[(name, eid)] = key
                 upstream_keys[name][eid] = ups

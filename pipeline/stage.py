@@ -55,7 +55,8 @@ class EpisodeSource:
 
 
 class Inputs(Mapping[str, Any]):
-    """One episode's inputs: upstream stage name -> cache ``Entry``; ``.source`` for the first stage."""
+    """One episode's inputs: upstream stage name -> cache ``Entry``; ``.source`` for the first stage and the
+    stages that read the recording or its sidecars."""
 
     def __init__(self, episode_id: str, entries: dict[str, Any], source: EpisodeSource | None,
                  context: dict[str, Any] | None = None):
@@ -85,6 +86,7 @@ class Stage:
     upstream: tuple[str, ...] = ()
     fan_in: bool = False
     sidecars: tuple[str, ...] = ()
+    reads_recording: bool = False  # it reads the recording itself (its frames): it is given ``inputs.source``
 
     @property
     def module(self) -> str:
@@ -95,19 +97,21 @@ class Stage:
 
 
 def stage(name: str, *, upstream: tuple[str, ...] = (), params: type | None = None, fan_in: bool = False,
-          sidecars: tuple[str, ...] = ()):
+          sidecars: tuple[str, ...] = (), reads_recording: bool = False):
     """Declare a stage (decorator). ``params``: a dataclass type whose defaults are the paper's values;
     ``sidecars``: the recording sidecars (``<recording>/sidecars/<name>/``) it reads, whose digests enter
-    its key (a per-episode stage only)."""
+    its key (a per-episode stage only); ``reads_recording``: it reads the recording's files (the RGB frames,
+    which no cache entry copies) through ``inputs.source``; the recording's digest reaches its key through
+    the first stage's key, upstream of it."""
 
     def wrap(fn: Callable[..., Any]) -> Stage:
         ptype = params if params is not None else NoParams
         if not dataclasses.is_dataclass(ptype):
             raise TypeError(f"stage {name!r}: params must be a dataclass type, got {ptype!r}")
-        if sidecars and fan_in:
-            raise TypeError(f"stage {name!r}: a fan-in stage cannot read sidecars")
+        if (sidecars or reads_recording) and fan_in:
+            raise TypeError(f"stage {name!r}: a fan-in stage cannot read sidecars or recordings")
         return Stage(name=name, fn=fn, params_type=ptype, upstream=tuple(upstream), fan_in=fan_in,
-                     sidecars=tuple(sidecars))
+                     sidecars=tuple(sidecars), reads_recording=reads_recording)
 
     return wrap
 

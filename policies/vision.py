@@ -79,7 +79,7 @@ def first_frames(store_path: Path, cache_root: Path, size: int) -> dict[str, np.
     out = {}
     for eid, keys in attrs.get("episode_keys", {}).items():
         entry = cache.open("ingest", keys["ingest"])
-        out[eid] = prepare_image(np.asarray(entry.group["rgb"][0]), size)
+        out[eid] = prepare_image(np.asarray(entry["first_rgb"]), size)
     if not out:
         raise ValueError(f"{store_path}: no episode_keys in the store's attributes (not built by the DAG?)")
     return out

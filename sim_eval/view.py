@@ -85,7 +85,9 @@ def demo_recording(root: Path, task: str, episode: str, out: Path, store: str = 
     e = _entries(root, task, episode, store)
     ing, fus, act, trk = e["ingest"], e["hand_fusion"], e["actions"], e["tracking"]
     epi, tri = e["epipolar_filter"], e["triangulate"]
-    rgb = ing.group["rgb"]
+    from stages.aria_reader import iter_frames
+
+    frames = iter_frames(Path(ing.attrs["recording_path"]), ing["frame_index"])  # decoded one at a time
     T_world_cam = ing["T_world_cam"]
     t_s = ing["t_s"]
     T_cam0_cam = np.linalg.inv(T_world_cam[0]) @ T_world_cam
@@ -122,7 +124,7 @@ def demo_recording(root: Path, task: str, episode: str, out: Path, store: str = 
     for i in range(len(t_s)):
         rec.set_time("frame", sequence=i)
         rec.set_time("time", duration=float(t_s[i] - t_s[0]))
-        rec.log("image", _jpeg(rgb[i]))
+        rec.log("image", _jpeg(next(frames)))
         count("image")
         R, t = T_cam0_cam[i, :3, :3], T_cam0_cam[i, :3, 3]
         rec.log("world/camera", rr.Transform3D(translation=t, mat3x3=R))

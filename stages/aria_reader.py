@@ -8,6 +8,7 @@ import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -190,15 +191,21 @@ def read_hand_confidence(folder: Path, side: str = "right") -> tuple[np.ndarray,
 
 
 @dataclass
-class Frames:
-    rgb: np.ndarray  # (T, H, W, 3) uint8
+class FrameIndex:
+    """Which frames of a recording's RGB stream a demonstration spans, without decoding any."""
+
+    index: np.ndarray  # (T,) int64 positions in the RGB stream, ascending
     capture_ns: np.ndarray  # (T,) int64 device time
+    width: int
+    height: int
 
 
-def read_frames(folder: Path, start_ns: int | None = None, end_ns: int | None = None) -> Frames:
+def read_frame_index(folder: Path, start_ns: int | None = None, end_ns: int | None = None) -> FrameIndex:
+    """The RGB frames inside [start_ns, end_ns] (device time): their stream positions, times and the image
+    size. The video's packets are counted (not decoded) so that a truncated one fails here, at ingest."""
     vrs = sorted(folder.glob("*.vrs"))
     if vrs:
-        return _read_vrs(vrs[0], start_ns, end_ns)
+        return _vrs_index(vrs[0], start_ns, end_ns)
     import cv2
 
     tpath = _need(folder / FRAME_TIMES)
@@ -209,49 +216,117 @@ def read_frames(folder: Path, start_ns: int | None = None, end_ns: int | None = 
     cap = cv2.VideoCapture(str(vpath))
     if not cap.isOpened():
         raise RecordingError(vpath, "not a readable video")
+    n = 0
+    while n < len(stamps) and cap.grab():
+        n += 1
+    width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    cap.release()
+    if n < len(stamps):
+        raise RecordingError(vpath, f"truncated video: {n} frames in it, {tpath.name} lists {len(stamps)}")
     keep = np.ones(len(stamps), bool)
     if start_ns is not None:
         keep &= stamps >= start_ns
     if end_ns is not None:
         keep &= stamps <= end_ns
-    imgs, i = [], 0
-    while i < len(stamps):
-        ok, img = cap.read()
-        if not ok:
-            break
-        if keep[i]:
-            imgs.append(img[..., ::-1])
-        i += 1
-    cap.release()
-    if i < len(stamps):
-        raise RecordingError(vpath, f"truncated video: {i} frames decoded, {tpath.name} lists {len(stamps)}")
-    if not imgs:
+    if not keep.any():
         raise RecordingError(tpath, f"no overlap between the frames [{stamps[0] * 1e-9:.3f}, {stamps[-1] * 1e-9:.3f}] s "
                                     f"and the demonstration segment [{(start_ns or 0) * 1e-9:.3f}, "
                                     f"{(end_ns or 0) * 1e-9:.3f}] s found in the hand tracking")
-    return Frames(np.ascontiguousarray(np.stack(imgs)), stamps[keep])
+    return FrameIndex(np.flatnonzero(keep).astype(np.int64), stamps[keep], width, height)
 
 
-def _read_vrs(path: Path, start_ns, end_ns) -> Frames:
-    """Frames of the RGB stream (214-1) of a .vrs through projectaria-tools' data provider."""
+def _vrs_provider(path: Path):
     from projectaria_tools.core import data_provider
-    from projectaria_tools.core.stream_id import StreamId
 
     prov = data_provider.create_vrs_data_provider(str(path))
     if prov is None:
         raise RecordingError(path, "not a readable VRS file")
-    sid = StreamId("214-1")
-    imgs, stamps = [], []
-    for i in range(prov.get_num_data(sid)):
-        data, rec = prov.get_image_data_by_index(sid, i)
-        t = int(rec.capture_timestamp_ns)
-        if (start_ns is not None and t < start_ns) or (end_ns is not None and t > end_ns):
-            continue
-        imgs.append(data.to_numpy_array())
-        stamps.append(t)
-    if not imgs:
+    return prov
+
+
+VRS_RGB_STREAM = "214-1"
+
+
+def _vrs_index(path: Path, start_ns, end_ns) -> FrameIndex:
+    """The RGB stream (214-1) of a .vrs through projectaria-tools' data provider: times and size, no decoding."""
+    from projectaria_tools.core.sensor_data import TimeDomain
+    from projectaria_tools.core.stream_id import StreamId
+
+    prov = _vrs_provider(path)
+    sid = StreamId(VRS_RGB_STREAM)
+    stamps = np.asarray(prov.get_timestamps_ns(sid, TimeDomain.DEVICE_TIME), np.int64)
+    keep = np.ones(len(stamps), bool)
+    if start_ns is not None:
+        keep &= stamps >= start_ns
+    if end_ns is not None:
+        keep &= stamps <= end_ns
+    if not keep.any():
         raise RecordingError(path, "no RGB frames in the requested segment")
-    return Frames(np.stack(imgs), np.array(stamps, np.int64))
+    cfg = prov.get_image_configuration(sid)
+    return FrameIndex(np.flatnonzero(keep).astype(np.int64), stamps[keep], int(cfg.image_width), int(cfg.image_height))
+
+
+def iter_frames(folder: Path, index) -> Iterator[np.ndarray]:
+    """Decode the RGB frames at stream positions ``index`` (ascending), one at a time: (H, W, 3) uint8 RGB.
+    Frames before and between them are skipped undecoded; nothing but the current frame is held."""
+    folder = Path(folder)
+    index = [int(i) for i in index]
+    if any(b <= a for a, b in zip(index, index[1:])):
+        raise ValueError(f"{folder}: frame positions must ascend, got {index[:6]}...")
+    if not index:
+        return
+    vrs = sorted(folder.glob("*.vrs"))
+    if vrs:
+        from projectaria_tools.core.stream_id import StreamId
+
+        prov, sid = _vrs_provider(vrs[0]), StreamId(VRS_RGB_STREAM)
+        for i in index:
+            yield prov.get_image_data_by_index(sid, i)[0].to_numpy_array()
+        return
+    import cv2
+
+    vpath = folder / FRAMES
+    if not vpath.is_file():
+        raise RecordingError(vpath, "missing file: the stages read the frames from the recording itself (no cache "
+                                    "entry copies them); was the recording moved or deleted after ingest?")
+    cap = cv2.VideoCapture(str(vpath))
+    try:
+        pos = 0
+        for i in index:
+            while pos < i:
+                if not cap.grab():
+                    raise RecordingError(vpath, f"truncated video: no frame {pos}")
+                pos += 1
+            ok, img = cap.read()
+            if not ok:
+                raise RecordingError(vpath, f"truncated video: frame {i} unreadable")
+            pos += 1
+            yield np.ascontiguousarray(img[..., ::-1])
+    finally:
+        cap.release()
+
+
+def read_frame(folder: Path, i: int) -> np.ndarray:
+    """The RGB frame (H, W, 3) uint8 at stream position ``i``."""
+    return next(iter(iter_frames(folder, [i])))
+
+
+class FrameSequence:
+    """A demonstration's frames as a lazy sequence, shape (F, H, W, 3): ``len``, ``shape``, and iteration in
+    order, which decodes each frame from the recording as it comes (a tracker holds what it needs of them)."""
+
+    def __init__(self, folder: Path, index, width: int, height: int):
+        self.folder, self.index = Path(folder), np.asarray(index, np.int64)
+        self.shape = (len(self.index), int(height), int(width), 3)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter_frames(self.folder, self.index)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return read_frame(self.folder, int(self.index[k]))
 
 
 @dataclass
@@ -282,4 +357,4 @@ def recording_meta(folder: Path) -> dict:
 
 
 __all__ = ["RecordingError", "read_trajectory", "read_calibration", "read_hands", "read_hand_confidence",
-           "read_frames", "read_hand_model"]
+           "read_frame_index", "iter_frames", "read_frame", "FrameSequence", "read_hand_model"]

@@ -181,7 +181,7 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     ing = inputs["ingest"]
     path = labels_path(params, inputs.context["dataset_dir"])
     labels = Labels.load(path)
-    image = ing["rgb"][0]
+    image = ing["first_rgb"]
     if image.shape != labels.image.shape:
         labels = labels.rescaled(image.shape[1], image.shape[0])
 

@@ -1,13 +1,16 @@
 """``ingest``: one recording (or one demonstration segment of it) -> a Zarr episode.
 
 Output arrays (T frames):
-  rgb (T, H, W, 3) uint8 · capture_timestamp_ns (T,) · t_s (T,) exposure time, device clock
+  first_rgb (H, W, 3) uint8, the first frame (the correspondence's, the report's, the exports')
+  frame_index (T,) the frames' positions in the recording's RGB stream: the other frames are not copied, a
+  stage that needs them reads them from the recording (``stages.aria_reader.FrameSequence``)
+  capture_timestamp_ns (T,) · t_s (T,) exposure time, device clock
   T_world_cam (T, 4, 4) RGB camera poses, SE(3)-interpolated at exposure time (the RGB time offset
   applied exactly once) · T_device_cam (4, 4) · gravity_world (3,) unit gravity direction, MPS world frame
   mps_landmarks_device (T, 21, 3) Aria order · mps_T_device_wrist (T, 4, 4) · mps_palm_normal_device,
   mps_wrist_normal_device (T, 3) · mps_confidence (T,) · mps_valid (T,)
   hand_kp_cam (T, 21, 3) OpenPose order, RGB camera frame (the hand model's output) · hand_valid (T,)
-Attributes: camera (model dict), recording, segment, frames.
+Attributes: camera (model dict), image_size [W, H], recording (folder name), recording_path, segment, frames.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from geometry import se3
 from pipeline.sources import DigestMemo, folder_digest
 from pipeline.stage import EpisodeSource, Output, stage
 
-from .aria_reader import (RecordingError, read_calibration, read_frames, read_hand_confidence, read_hand_model,
+from .aria_reader import (RecordingError, read_calibration, read_frame, read_frame_index, read_hand_confidence, read_hand_model,
                           read_hands, read_trajectory)
 
 
@@ -132,8 +135,8 @@ def ingest(inputs, params: IngestParams) -> Output:
     seg = src.segment or {}
     if "error" in seg:
         raise RecordingError(folder, seg["error"])
-    frames = read_frames(folder, seg.get("start_ns"), seg.get("end_ns"))
-    H, W = frames.rgb.shape[1:3]
+    frames = read_frame_index(folder, seg.get("start_ns"), seg.get("end_ns"))
+    H, W = frames.height, frames.width
     cal = read_calibration(folder, W, H, params.camera_label)
     traj = read_trajectory(folder)
     t_frames = frames.capture_ns * 1e-9 + cal.time_offset_s  # the offset, applied once
@@ -145,7 +148,7 @@ def ingest(inputs, params: IngestParams) -> Output:
     if not inside.all():  # frames outside the trajectory cannot be placed: drop them (only at the ends)
         keep = np.nonzero(inside)[0]
         sl = slice(keep[0], keep[-1] + 1)
-        frames.rgb, frames.capture_ns, t_frames = frames.rgb[sl], frames.capture_ns[sl], t_frames[sl]
+        frames.index, frames.capture_ns, t_frames = frames.index[sl], frames.capture_ns[sl], t_frames[sl]
     T_world_device = se3.interpolate(traj.t_s, traj.T_world_device, t_frames)
     T_world_cam = T_world_device @ cal.T_device_cam
     hands = read_hands(folder, params.hand)
@@ -158,12 +161,13 @@ def ingest(inputs, params: IngestParams) -> Output:
     hand_kp = np.where((idx >= 0)[:, None, None], hm.keypoints_cam[np.maximum(idx, 0)], 0.0)
     hand_valid = (idx >= 0) & hm.valid[np.maximum(idx, 0)]
     return Output(
-        arrays={"rgb": frames.rgb, "capture_timestamp_ns": frames.capture_ns, "t_s": t_frames,
+        arrays={"first_rgb": read_frame(folder, int(frames.index[0])), "frame_index": frames.index,
+                "capture_timestamp_ns": frames.capture_ns, "t_s": t_frames,
                 "T_world_cam": T_world_cam, "T_device_cam": cal.T_device_cam, "gravity_world": traj.gravity_world,
                 "mps_landmarks_device": lm, "mps_T_device_wrist": T_dw, "mps_palm_normal_device": pn,
                 "mps_wrist_normal_device": wn, "mps_confidence": conf, "mps_valid": mps_valid,
                 "hand_kp_cam": hand_kp, "hand_valid": hand_valid},
-        attrs={"camera": cal.camera.to_dict(), "recording": folder.name, "segment": seg,
+        attrs={"camera": cal.camera.to_dict(), "image_size": [int(W), int(H)], "recording": folder.name, "segment": seg,
                "recording_path": str(folder.resolve()), "frames": int(len(t_frames)),
                "time_offset_s": cal.time_offset_s,
                "prompt": _prompt(folder, float(t_frames[0]), float(t_frames[-1]))},

@@ -207,6 +207,6 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
         frames = []
         for eid, es in sorted(entries.items())[:8]:
             q = es["quality"]
-            frames.append((eid, es["ingest"]["rgb"][0], es["correspondence"]["uv0"],
+            frames.append((eid, es["ingest"]["first_rgb"], es["correspondence"]["uv0"],
                            q["uv0_true"] if "uv0_true" in q else None))
         plot_first_frames(rep / "first_frames.png", frames)

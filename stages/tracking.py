@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from geometry.hands import hand_masks
 from pipeline.stage import Output, stage
 
 from . import backends
+from .aria_reader import FrameSequence
 from .backends import register
 
 
@@ -69,7 +71,8 @@ def window_sizes(p: LucasKanadeParams, width: int, N: int, object_radius_px: np.
 @register("tracking", "lucas_kanade", params=LucasKanadeParams)
 def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: LucasKanadeParams,
                  object_radius_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """frames (F, H, W, 3) RGB, uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F).
+    """frames (F, H, W, 3) RGB (an array, or a ``FrameSequence`` decoding from the recording: iterated once,
+    in order), uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F).
     ``object_radius_px`` (N,): the apparent size of each point's object (bounds its window)."""
     import cv2
 
@@ -155,7 +158,8 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     return out, ok, A
 
 
-@stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams)
+@stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams,
+       reads_recording=True)
 def tracking(inputs, params: TrackingParams) -> Output:
     backend = backends.get("tracking", params.backend)
     ing, hf, co = inputs["ingest"], inputs["hand_fusion"], inputs["correspondence"]
@@ -174,7 +178,8 @@ def tracking(inputs, params: TrackingParams) -> Output:
                        params.hand_margin_px)
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
-    uv, vis = backend.fn(ing["rgb"][:F], uv0, masks, backend.params(params.backend_params), co["object_radius_px"])
+    frames = FrameSequence(Path(inputs.source.path), ing["frame_index"][:F], *ing.attrs["image_size"])  # decoded as used
+    uv, vis = backend.fn(frames, uv0, masks, backend.params(params.backend_params), co["object_radius_px"])
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

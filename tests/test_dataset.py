@@ -188,7 +188,7 @@ def test_lerobot_export_is_read_by_lerobot_itself(project, tmp_path):
     assert int(got2["episodes"]) == len(sources)
     from pipeline.cache import CacheStore
 
-    first = CacheStore(project / "cache").open("ingest", attrs["episode_keys"][sources[0]]["ingest"])["rgb"][0]
+    first = CacheStore(project / "cache").open("ingest", attrs["episode_keys"][sources[0]]["ingest"])["first_rgb"]
     img = np.round(got2["first/image"].transpose(1, 2, 0) * 255.0)
     assert img.shape == first.shape and np.abs(img - first).mean() < 3.0  # JPEG, quality 90
 

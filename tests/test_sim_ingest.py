@@ -112,7 +112,8 @@ def test_ingest_poses_match_ground_truth_with_the_time_offset_applied_once(recs,
     assert np.linalg.norm(D[:, :3, 3], axis=1).max() < 0.004
     assert rot_angle_deg(D[:, :3, :3]).max() < 0.4
     assert out.attrs["camera"]["model"] == "fisheye624" and out.attrs["camera"]["width"] == 256
-    assert out.arrays["rgb"].shape[1:] == (256, 256, 3) and out.arrays["rgb"].dtype == np.uint8
+    assert out.arrays["first_rgb"].shape == (256, 256, 3) and out.arrays["first_rgb"].dtype == np.uint8
+    assert out.attrs["image_size"] == [256, 256] and "rgb" not in out.arrays  # no decoded video in the cache
     assert 0.8 < out.arrays["hand_valid"].mean() <= 1.0 and out.arrays["mps_valid"].mean() > 0.8
     # the hand model's keypoints are in the RGB camera frame: within their simulated error of the truth
     kp_cam_true = np.stack([apply(inv(gt["T_world_cam"][i]), gt["hand_kp_world"][i][None])[0] for i in idx])
@@ -147,6 +148,7 @@ def test_a_recording_with_three_demonstrations_is_segmented_into_three(recs):
         link.symlink_to(folder)
     eps = discover(str(root), DigestMemo(None))
     assert [e.episode_id for e in eps] == ["multi-s0", "multi-s1", "multi-s2"]
+    segments = []
     for e, d in zip(eps, meta["demos"]):
         start = meta["t_device_start_s"] + d["t_start_s"]
         end = meta["t_device_start_s"] + d["t_end_s"]
@@ -154,6 +156,31 @@ def test_a_recording_with_three_demonstrations_is_segmented_into_three(recs):
         assert abs(e.segment["end_ns"] * 1e-9 - end) < 1.0
         out = _ingest(folder, e.segment)
         assert start - 1.0 < out.arrays["t_s"][0] and out.arrays["t_s"][-1] < end + 1.0
+        segments.append(out)
+    # each segment's frames are read from the recording at their stream positions: every decoded frame,
+    # independently, is the one at that position, and the first is the cached first_rgb
+    import cv2
+
+    from stages.aria_reader import FrameSequence
+
+    cap, video = cv2.VideoCapture(str(folder / "rgb/frames.avi")), []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        video.append(img[..., ::-1])
+    assert len(video) == len(np.loadtxt(folder / "rgb/frame_timestamps.csv", delimiter=",", skiprows=1))
+    for out in segments:
+        idx = out.arrays["frame_index"]
+        assert np.array_equal(out.arrays["first_rgb"], video[idx[0]])
+        seq = FrameSequence(folder, idx[:12], *out.attrs["image_size"])
+        assert seq.shape == (12, 256, 256, 3) and len(seq) == 12
+        assert all(np.array_equal(f, video[i]) for f, i in zip(seq, idx[:12]))
+        assert np.array_equal(seq[5], video[idx[5]])
+    from stages.aria_reader import RecordingError
+
+    with pytest.raises(RecordingError, match="frames.avi: missing file: the stages read the frames from the recording"):
+        next(iter(FrameSequence(folder.parent / "nowhere", [0], 256, 256)))
 
 
 def _break(folder: Path, how: str) -> None:

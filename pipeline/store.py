@@ -24,18 +24,23 @@ BUILD_ATTRS = ("content_key", "build_key", "provenance", "episode_keys", "versio
 
 
 def content_key(records: dict[str, dict[str, Any]], episode_attrs: dict[str, dict[str, Any]],
-                root_attrs: dict[str, Any]) -> str:
+                root_attrs: dict[str, Any], episode_build_attrs: tuple[str, ...] = ()) -> str:
     """A store's content key: the digest of what it holds (every episode's arrays, by their digests, and
-    attributes; the root attributes but ``BUILD_ATTRS``), not of how it was made. A stage edit that changes no
-    output (a refactor, a speed-up) keeps it, so the policies trained on the store stay valid."""
-    return hash_parts("store-content", sorted((e, r, episode_attrs[e]) for e, r in records.items()),
+    attributes but ``episode_build_attrs``; the root attributes but ``BUILD_ATTRS``), not of how it was made.
+    A stage edit that changes no output (a refactor, a speed-up) keeps it, so the policies trained on the
+    store stay valid."""
+    return hash_parts("store-content",
+                      sorted((e, r, {k: v for k, v in episode_attrs[e].items() if k not in episode_build_attrs})
+                             for e, r in records.items()),
                       {k: v for k, v in root_attrs.items() if k not in BUILD_ATTRS})
 
 
 def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]],
-                root_attrs: dict[str, Any]) -> None:
+                root_attrs: dict[str, Any], episode_build_attrs: tuple[str, ...] = ()) -> None:
     """Write ``episodes`` (id -> (arrays, attrs)) and ``root_attrs`` to ``path``, replacing it atomically.
-    The root attribute ``content_key`` is computed here (``content_key``) unless ``root_attrs`` gives one."""
+    The root attribute ``content_key`` is computed here (``content_key``) unless ``root_attrs`` gives one;
+    ``episode_build_attrs``: episode attributes that name where an episode came from (a recording's folder),
+    left out of it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex}"
@@ -47,7 +52,7 @@ def write_store(path: Path, episodes: dict[str, tuple[dict[str, np.ndarray], dic
             records[eid] = write_group(tmp / "episodes" / eid, arrays, attrs)
         if "content_key" not in root_attrs:
             root_attrs = {**root_attrs, "content_key": content_key(records, {e: a for e, (_, a) in episodes.items()},
-                                                                   root_attrs)}
+                                                                   root_attrs, episode_build_attrs)}
         root.attrs.update(root_attrs)
         swap_in(tmp, path)
     except BaseException:

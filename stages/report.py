@@ -194,7 +194,9 @@ def publish(path: Path, entries: dict[str, dict[str, Any]], task_level: dict[str
         o = task_level["outliers"]
         out_attrs["outliers"] = {"threshold_m": o["threshold"].tolist(), "median_m": o["median"].tolist(),
                                  "mad_m": o["mad"].tolist(), "rejected": o.attrs["rejected"]}
-    write_store(path, episodes, out_attrs)
+    # the recording's folder name says where an episode came from (for a simulated one, a key that follows
+    # the simulator's code), not what it holds: it stays out of the content key
+    write_store(path, episodes, out_attrs, episode_build_attrs=("source_recording",))
     # the report beside the store
     rep = report_dir(Path(path))
     rep.mkdir(exist_ok=True)

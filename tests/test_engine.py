@@ -372,3 +372,22 @@ def test_a_worker_killed_for_memory_is_retried_then_reported_and_the_batch_goes_
     assert "worker lost" in m["failed"][0]["error"] and "memory limit" in m["failed"][0]["error"]
     assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep003"]
     assert "EGOZERO_WORKER_MEMORY" not in os.environ  # the limit was this run's only
+
+
+def test_store_content_key_follows_the_data_not_where_it_came_from(tmp_path):
+    """Same arrays and attributes: same content key, whatever the provenance or the recordings' folder names;
+    one changed value: another."""
+    from pipeline.store import write_store
+
+    z = np.arange(12, dtype=np.float32).reshape(3, 4)
+
+    def key(name, z, source, provenance):
+        write_store(tmp_path / name, {"ep0": ({"z": z}, {"source_recording": source, "n": 3})},
+                    {"task": "toy", "provenance": provenance}, episode_build_attrs=("source_recording",))
+        return read_store(tmp_path / name)[0]["content_key"]
+
+    k = key("a.zarr", z, "folder-a", {"smooth": "fp1"})
+    assert key("b.zarr", z.copy(), "folder-b", {"smooth": "fp2"}) == k
+    z2 = z.copy()
+    z2[1, 1] += 1e-3
+    assert key("c.zarr", z2, "folder-a", {"smooth": "fp1"}) != k

@@ -62,7 +62,7 @@ def _one(out: Path, name: str, episodes: int) -> dict:
     wall = time.perf_counter() - t0
     runs = sorted((root / "datasets" / DEFAULT_TASK / "runs").glob("*.json"))
     m = json.loads(runs[-1].read_text())
-    per_stage = {s: round(sum(m["stages"][s]["task_seconds"].values()) / episodes, 3)
+    per_stage = {s: round(m["stages"][s]["task_seconds"] / episodes, 3)
                  for s in STAGES if s in m["stages"] and m["stages"][s].get("task_seconds")}
     rec_bytes = _bytes(root / "recordings" / DEFAULT_TASK / ".store")
     cache_bytes = _bytes(root / "cache")

@@ -58,8 +58,10 @@ def test_dataset_store_contract_and_figures(project):
         assert np.allclose(arr["gravity"], R_aug @ arrays[src]["gravity"], atol=1e-6)
         assert np.isclose(np.linalg.norm(arr["gravity"]), 1.0, atol=1e-6)
         assert aug != "none" or arr["gravity"][1] > 0.3  # the head camera looks forward and down: gravity points image-down (+y)
-    # 4 demonstrations: the MAD rule needs 10 (outliers.min_demonstrations) and says it kept them all
-    assert any(n.startswith("MAD rule not applied: 4 demonstrations") for n in attrs["report"]["notes"])
+    # 4 demonstrations (fewer reach it when one fails to triangulate): the MAD rule needs 10
+    # (outliers.min_demonstrations) and says it kept them all
+    assert any(n.startswith("MAD rule not applied: ") and n.endswith("< outliers.min_demonstrations = 10; every "
+                            "demonstration kept") for n in attrs["report"]["notes"]), attrs["report"].get("notes")
     assert not attrs["outliers"]["rejected"]
     assert "Rules not applied" in (project / "datasets" / "bread" / "report" / "summary.md").read_text()
     fig = attrs["report"]["figures"]

@@ -87,14 +87,22 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
+    from .hashing import load_fingerprints, save_fingerprints
     from .runner import Runner
 
+    layout = Layout.from_env(args.root)
+    memo = layout.cache / "fingerprints.json"  # code fingerprints, valid while the files' texts are unchanged
+    load_fingerprints(memo)
     layout, spec, cfg = _config(args, dry_run=args.dry_run)
     if args.record and spec.simulated and not args.recordings and not args.dry_run:
         from .commands import recorder
 
         recorder("simulated")(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
     m = Runner(cfg).run()
+    try:
+        save_fingerprints(memo)
+    except OSError:
+        pass  # a memo only: the next run walks the imports again
     if args.dry_run:
         for n, s in m["stages"].items():
             plan = s["plan"]

@@ -105,6 +105,58 @@ def test_fingerprint_follows_project_imports(tmp_path, monkeypatch):
     assert code_fingerprint("fp_pkg.st") == a
 
 
+def test_fingerprints_kept_between_processes_are_used_only_for_the_same_files(tmp_path, monkeypatch):
+    """The memo a run leaves (cache/fingerprints.json) serves the next process while every covered module
+    resolves to the same file with the same text; a memo of another checkout's file, or of an edited one,
+    is not used."""
+    import pipeline.hashing as hashing
+
+    pkg = tmp_path / "fp_memo"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "st.py").write_text("K = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(hashing, "_FINGERPRINTS", {})
+    right = code_fingerprint("fp_memo.st")
+    memo = tmp_path / "fingerprints.json"
+    hashing.save_fingerprints(memo)
+    saved = json.loads(memo.read_text())["fp_memo.st"]
+    monkeypatch.setattr(hashing, "_FINGERPRINTS", {})
+    hashing.load_fingerprints(memo)
+    assert code_fingerprint("fp_memo.st") == right
+    # the same module name, recorded at another checkout's file with a stale fingerprint: walked again
+    other = tmp_path / "other" / "st.py"
+    other.parent.mkdir()
+    other.write_text("K = 1\n")
+    memo.write_text(json.dumps({"fp_memo.st": {"covered": [["fp_memo.st", str(other), saved["covered"][0][2]]],
+                                               "fingerprint": "stale"}}))
+    monkeypatch.setattr(hashing, "_FINGERPRINTS", {})
+    hashing.load_fingerprints(memo)
+    assert code_fingerprint("fp_memo.st") == right
+    # an edited file: walked again
+    hashing.save_fingerprints(memo)
+    (pkg / "st.py").write_text("K = 2\n")
+    monkeypatch.setattr(hashing, "_FINGERPRINTS", {})
+    hashing.load_fingerprints(memo)
+    assert code_fingerprint("fp_memo.st") != right
+
+
+def test_discovery_is_reused_until_the_recordings_change(tmp_path):
+    """A no-op run takes its episodes from cache/discover.json; a changed recording or a new one is seen."""
+    make_project(tmp_path, 3)
+    run(tmp_path)
+    assert (tmp_path / "cache" / "discover.json").exists()
+    rc, m = run(tmp_path)
+    assert counts(m) == {n: (0, 3) for n in STAGES}
+    np.save(tmp_path / "recordings/toy/ep001/signal.npy", np.cos(np.arange(40) * 0.3))  # new content
+    d = tmp_path / "recordings/toy/ep003"
+    d.mkdir()
+    np.save(d / "signal.npy", np.arange(40) * 0.01)
+    rc, m = run(tmp_path)
+    assert rc == 0
+    assert sorted(m["stages"]["load"]["computed"]) == ["ep001", "ep003"] and len(m["stages"]["load"]["cached"]) == 2
+
+
 def test_keys_do_not_depend_on_dict_order_or_location(tmp_path):
     assert canonical_json({"b": 1, "a": [1.5, {"y": 2, "x": 3}]}) == canonical_json({"a": [1.5, {"x": 3, "y": 2}], "b": 1})
     assert hash_parts({"a": 1, "b": 2}) == hash_parts({"b": 2, "a": 1})

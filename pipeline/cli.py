@@ -90,10 +90,9 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from .hashing import load_fingerprints, save_fingerprints
     from .runner import Runner
 
-    layout = Layout.from_env(args.root)
-    memo = layout.cache / "fingerprints.json"  # code fingerprints, valid while the files' texts are unchanged
-    load_fingerprints(memo)
     layout, spec, cfg = _config(args, dry_run=args.dry_run)
+    memo = layout.cache / "fingerprints.json"  # code fingerprints, valid while the files' texts are unchanged
+    load_fingerprints(memo)  # before the first fingerprint: the recorder's keys, then the runner's stages
     if args.record and spec.simulated and not args.recordings and not args.dry_run:
         from .commands import recorder
 

@@ -128,11 +128,11 @@ def code_fingerprint(module: str) -> str:
     versions, Python itself. Module names, not file paths, enter the hash.
     """
     memo = _FINGERPRINTS.get(module)
-    if memo is not None and all(_digest(p) == d and (n is None or _module_file(n) == p) for n, p, d in memo[0]):
+    if memo is not None and all(_digest(p) == d and _module_file(n) == p for n, p, d in memo[0]):
         return memo[1]
     followed = PROJECT_PACKAGES | {module.split(".")[0]}
     seen: dict[str, str] = {}
-    covered: list[tuple[Path, str]] = []
+    covered: list[tuple[str, Path, str]] = []
     todo = [module]
     while todo:
         name = todo.pop()
@@ -152,44 +152,48 @@ def code_fingerprint(module: str) -> str:
     return fp
 
 
-# module -> (the (file, sha256 of its source) it covered, fingerprint): within a process the import graph is
-# walked (parsed) once per module and reused while none of its files' texts changed (a recording key takes
-# the simulator's fingerprint once per recording: 100 walks, 1,135 parses, for a no-op `make dataset`)
-_FINGERPRINTS: dict[str, tuple[list[tuple[str | None, Path, str]], str]] = {}
+# module -> (the (module, file, sha256 of its source) it covered, fingerprint): the import graph is walked
+# (parsed) once per module and reused while every covered module resolves to the same file with the same
+# text (a recording key takes the simulator's fingerprint once per recording: 100 walks, 1,135 parses, for a
+# no-op `make dataset`); load_fingerprints / save_fingerprints carry it from one process to the next
+_FINGERPRINTS: dict[str, tuple[list[tuple[str, Path, str]], str]] = {}
 _IMPORTS: dict[tuple[str, str, frozenset[str]], list[str]] = {}
-_MEMO_LOADED: set[str] = set()
 
 
 def load_fingerprints(path: Path) -> None:
     """Take the fingerprints another process worked out from ``path`` (written by ``save_fingerprints``).
     Each is used only while every module it covered still resolves to the same file with the same text: a
     process then hashes those files instead of parsing them (a no-op ``egozero dataset`` walks 40)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return
-    for module, rec in data.items() if isinstance(data, dict) else ():
+    for module, rec in read_json_dict(path).items():
         if module not in _FINGERPRINTS and isinstance(rec, dict):
             try:
                 _FINGERPRINTS[module] = ([(n, Path(f), d) for n, f, d in rec["covered"]], str(rec["fingerprint"]))
             except (KeyError, TypeError, ValueError):
                 continue
-    _MEMO_LOADED.add(str(path))
 
 
 def save_fingerprints(path: Path) -> None:
     """Write this process's fingerprints to ``path`` (atomically), beside those already there."""
+    data = read_json_dict(path)
+    for module, (covered, fp) in _FINGERPRINTS.items():
+        data[module] = {"covered": [[n, str(f), d] for n, f, d in covered], "fingerprint": fp}
+    write_json_atomic(path, data)
+
+
+def read_json_dict(path: Path) -> dict[str, Any]:
+    """A memo file's JSON object; {} when it is missing, unreadable or not an object."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """``data`` as JSON at ``path``: written beside it, then renamed over it (a reader never sees half)."""
     import os
 
     path = Path(path)
-    data: dict[str, Any] = {}
-    try:
-        old = json.loads(path.read_text())
-        data = old if isinstance(old, dict) else {}
-    except (OSError, ValueError):
-        pass
-    for module, (covered, fp) in _FINGERPRINTS.items():
-        data[module] = {"covered": [[n, str(f), d] for n, f, d in covered], "fingerprint": fp}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(data))

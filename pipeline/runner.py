@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import os
 import time
 import traceback
 import uuid
@@ -26,8 +25,8 @@ from tqdm import tqdm
 from .cache import CacheStore, CorruptEntry
 from .executors import LazyExecutor
 from .versions import library_versions
-from .hashing import canonical_json, code_fingerprint, file_digest, hash_parts
-from .sources import DigestMemo, discover_folders, sidecar_digests
+from .hashing import canonical_json, file_digest, hash_parts
+from .sources import DigestMemo, discover_folders, discover_memoised, sidecar_digests
 from .stage import TASK_LEVEL, Dag, EpisodeSource, Inputs, Output, Stage, make_params
 
 
@@ -221,8 +220,8 @@ class Runner:
         memo = DigestMemo(Path(self.cfg.cache_root) / "digests.json")
         disc = self.dag.discover or discover_folders
         root = next(st for st in self.dag.stages if not st.upstream)
-        srcs = _discover_memoised(disc, self.cfg.recordings, memo, self.info[root.name].params,
-                                  Path(self.cfg.cache_root) / "discover.json")
+        srcs = discover_memoised(disc, self.cfg.recordings, memo, self.info[root.name].params,
+                                 Path(self.cfg.cache_root) / "discover.json")
         if any(st.sidecars for st in self.dag.stages):  # the digests of what sits beside each recording
             srcs = [dataclasses.replace(s, sidecars=sidecar_digests(Path(s.path), memo)) if Path(s.path).is_dir()
                     else s for s in srcs]
@@ -503,63 +502,6 @@ class Runner:
         content_key = _store_keys(store_path)["content_key"]
         return {"path": str(store_path), "content_key": content_key, "episodes": len(finals), "written": True,
                 "content_changed": content_key != old["content_key"]}
-
-
-def recordings_signature(recordings: str) -> str:
-    """What a discovery can see of a recordings folder, cheaply: each entry's name and resolved path and,
-    under it, every file's relative path, size and modification time (stat only, nothing read)."""
-    root = Path(recordings)
-    parts = []
-    for d in sorted(root.iterdir()) if root.is_dir() else ():
-        if d.name.startswith((".", "_")):  # skipped by every discovery (a simulated task's .store/ is here)
-            continue
-        real = d.resolve()
-        files = []
-        if real.is_dir():
-            for dirpath, _, names in os.walk(real):
-                for n in names:
-                    f = Path(dirpath) / n
-                    try:
-                        st = f.stat()
-                    except OSError:
-                        continue
-                    files.append((str(f.relative_to(real)), st.st_size, st.st_mtime_ns))
-        parts.append((d.name, str(real), sorted(files)))
-    return hash_parts("recordings", str(root.resolve()), parts)
-
-
-def _discover_memoised(disc, recordings: str, memo, params, path: Path) -> list[EpisodeSource]:
-    """``disc(recordings, memo, params)``, reused while the recordings' signature, the discovery's code and its
-    parameters are what they were (``cache/discover.json``): a no-op run then reads no recording."""
-    try:
-        import inspect
-
-        key = hash_parts("discover", f"{disc.__module__}.{disc.__qualname__}", code_fingerprint(disc.__module__),
-                         file_digest(Path(inspect.getsourcefile(disc))), params, recordings_signature(recordings))
-    except (ImportError, TypeError, OSError):
-        return disc(recordings, memo, params)
-    try:
-        saved = json.loads(path.read_text())
-    except (OSError, ValueError):
-        saved = {}
-    hit = saved.get(recordings) if isinstance(saved, dict) else None
-    if isinstance(hit, dict) and hit.get("key") == key:
-        try:
-            return [EpisodeSource(d["episode_id"], d["path"], d["digest"], d["segment"],
-                                  tuple(tuple(x) for x in d.get("sidecars", ()))) for d in hit["sources"]]
-        except (KeyError, TypeError):
-            pass
-    srcs = disc(recordings, memo, params)
-    saved = saved if isinstance(saved, dict) else {}
-    saved[recordings] = {"key": key, "sources": [dataclasses.asdict(x) for x in srcs]}
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(saved))
-        os.replace(tmp, path)
-    except OSError:
-        pass  # a memo only
-    return srcs
 
 
 def _store_keys(path: Path) -> dict[str, str | None]:

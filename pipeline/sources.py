@@ -7,23 +7,18 @@ A recording's digest is the sha256 over its files' relative paths and contents
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 
+from .hashing import code_fingerprint, file_digest, hash_parts, read_json_dict, write_json_atomic
 from .stage import EpisodeSource
 
 
 class DigestMemo:
     def __init__(self, path: Path | None):
         self.path = path
-        self.data: dict[str, list] = {}
+        self.data: dict[str, list] = read_json_dict(path) if path is not None else {}
         self.dirty = False
-        if path is not None and path.exists():
-            try:
-                self.data = json.loads(path.read_text())
-            except (json.JSONDecodeError, OSError):
-                self.data = {}
 
     def file_digest(self, p: Path) -> str:
         st = p.stat()
@@ -43,10 +38,7 @@ class DigestMemo:
     def save(self) -> None:
         if self.path is None or not self.dirty:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(self.data))
-        os.replace(tmp, self.path)
+        write_json_atomic(self.path, self.data)
         self.dirty = False
 
 
@@ -97,3 +89,54 @@ def discover_folders(recordings: str, memo: DigestMemo | None = None, params=Non
     for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
         out.append(EpisodeSource(episode_id=d.name, path=str(d.resolve()), digest=folder_digest(d, memo)))
     return out
+
+
+def recordings_signature(recordings: str) -> str:
+    """What a discovery can see of a recordings folder, cheaply: each entry's name and resolved path and,
+    under it, every file's relative path, size and modification time (stat only, nothing read)."""
+    root = Path(recordings)
+    parts = []
+    for d in sorted(root.iterdir()) if root.is_dir() else ():
+        if d.name.startswith((".", "_")):  # skipped by every discovery (a simulated task's .store/ is here)
+            continue
+        real = d.resolve()
+        files = []
+        for dirpath, _, names in os.walk(real):
+            for n in names:
+                f = Path(dirpath) / n
+                try:
+                    st = f.stat()
+                except OSError:
+                    continue
+                files.append((str(f.relative_to(real)), st.st_size, st.st_mtime_ns))
+        parts.append((d.name, str(real), sorted(files)))
+    return hash_parts("recordings", str(root.resolve()), parts)
+
+
+def discover_memoised(disc, recordings: str, memo: DigestMemo, params, path: Path) -> list[EpisodeSource]:
+    """``disc(recordings, memo, params)``, reused while the recordings' signature, the discovery's code (its
+    module and what that imports) and its parameters are what they were (the memo file ``path``): a no-op
+    run then reads no recording."""
+    import dataclasses
+    import inspect
+
+    try:
+        key = hash_parts("discover", f"{disc.__module__}.{disc.__qualname__}", code_fingerprint(disc.__module__),
+                         file_digest(Path(inspect.getsourcefile(disc))), params, recordings_signature(recordings))
+    except (ImportError, TypeError, OSError):
+        return disc(recordings, memo, params)
+    saved = read_json_dict(path)
+    hit = saved.get(recordings)
+    if isinstance(hit, dict) and hit.get("key") == key:
+        try:
+            return [EpisodeSource(d["episode_id"], d["path"], d["digest"], d["segment"],
+                                  tuple(tuple(x) for x in d.get("sidecars", ()))) for d in hit["sources"]]
+        except (KeyError, TypeError):
+            pass
+    srcs = disc(recordings, memo, params)
+    saved[recordings] = {"key": key, "sources": [dataclasses.asdict(x) for x in srcs]}
+    try:
+        write_json_atomic(path, saved)
+    except OSError:
+        pass  # a memo only
+    return srcs

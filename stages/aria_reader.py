@@ -200,6 +200,16 @@ class FrameIndex:
     height: int
 
 
+def _in_segment(stamps: np.ndarray, start_ns: int | None, end_ns: int | None) -> np.ndarray:
+    """(T,) bool: the timestamps (ns) inside [start_ns, end_ns]; an open end where None."""
+    keep = np.ones(len(stamps), bool)
+    if start_ns is not None:
+        keep &= stamps >= start_ns
+    if end_ns is not None:
+        keep &= stamps <= end_ns
+    return keep
+
+
 def read_frame_index(folder: Path, start_ns: int | None = None, end_ns: int | None = None) -> FrameIndex:
     """The RGB frames inside [start_ns, end_ns] (device time): their stream positions, times and the image
     size. The video's packets are counted (not decoded) so that a truncated one fails here, at ingest."""
@@ -223,11 +233,7 @@ def read_frame_index(folder: Path, start_ns: int | None = None, end_ns: int | No
     cap.release()
     if n < len(stamps):
         raise RecordingError(vpath, f"truncated video: {n} frames in it, {tpath.name} lists {len(stamps)}")
-    keep = np.ones(len(stamps), bool)
-    if start_ns is not None:
-        keep &= stamps >= start_ns
-    if end_ns is not None:
-        keep &= stamps <= end_ns
+    keep = _in_segment(stamps, start_ns, end_ns)
     if not keep.any():
         raise RecordingError(tpath, f"no overlap between the frames [{stamps[0] * 1e-9:.3f}, {stamps[-1] * 1e-9:.3f}] s "
                                     f"and the demonstration segment [{(start_ns or 0) * 1e-9:.3f}, "
@@ -255,11 +261,7 @@ def _vrs_index(path: Path, start_ns, end_ns) -> FrameIndex:
     prov = _vrs_provider(path)
     sid = StreamId(VRS_RGB_STREAM)
     stamps = np.asarray(prov.get_timestamps_ns(sid, TimeDomain.DEVICE_TIME), np.int64)
-    keep = np.ones(len(stamps), bool)
-    if start_ns is not None:
-        keep &= stamps >= start_ns
-    if end_ns is not None:
-        keep &= stamps <= end_ns
+    keep = _in_segment(stamps, start_ns, end_ns)
     if not keep.any():
         raise RecordingError(path, "no RGB frames in the requested segment")
     cfg = prov.get_image_configuration(sid)
@@ -308,7 +310,7 @@ def iter_frames(folder: Path, index) -> Iterator[np.ndarray]:
 
 def read_frame(folder: Path, i: int) -> np.ndarray:
     """The RGB frame (H, W, 3) uint8 at stream position ``i``."""
-    return next(iter(iter_frames(folder, [i])))
+    return next(iter_frames(folder, [i]))
 
 
 class FrameSequence:

@@ -540,12 +540,15 @@ def manifests(dataset_dir: Path) -> list[Path]:
 
 
 def latest_manifest(dataset_dir: Path) -> dict[str, Any] | None:
-    """The newest manifest of a full (not --only) run; else the newest of any."""
-    paths = manifests(dataset_dir)
-    docs = []
-    for p in reversed(paths):
+    """The newest manifest of a full (not --only) run; else the newest of any. Read newest first, up to the
+    first full run (a task's history grows by one manifest a run: reading them all made a no-op slower)."""
+    newest = None
+    for p in reversed(manifests(dataset_dir)):
         try:
-            docs.append(json.loads(p.read_text()))
+            doc = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             continue
-    return next((d for d in docs if not d.get("only")), docs[0] if docs else None)
+        if not doc.get("only"):
+            return doc
+        newest = newest or doc
+    return newest

@@ -97,6 +97,37 @@ def test_controls_that_must_fail_fail_and_the_whole_oracle_succeeds():
     assert not r["success"] and 12 < r["joint_max_deg"]["oven/door"] < 30, (r["reason"], r["joint_max_deg"])
 
 
+@pytest.mark.slow
+def test_the_book_goes_in_only_when_it_is_seated_in_the_slot():
+    """The oracle seats the book between its neighbours; a robot that does nothing, that holds the book above
+    the slot, or that lets it go on the table beside the rack fails; a book tipped over in the slot fails."""
+    from sim_eval.robot.actors import NoopActor, OracleActor
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+
+    assert _run("book", lambda s: OracleActor(s, 10.0))["success"]
+    r = _run("book", lambda s: NoopActor(s, 10.0))
+    assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
+    r = _run("book", lambda s: _Stopped(s, 5))  # carried over the slot, never lowered nor released
+    assert not r["success"] and r["phase"] == "held, never released", r["reason"]
+    r = _run("book", lambda s: _Stopped(s, 4, release=True))  # lifted, then let go where it was picked
+    assert not r["success"] and r["phase"] == "lifted, not placed on the target", (r["phase"], r["reason"])
+    task = get_task("book")
+    layout = make_scene("book", 1, EvalParams(split="dev")).layout
+    seated = dict(layout.poses, book=task.slot_T(layout))
+    assert task.success(layout, WorldState(seated))[0]
+    from scipy.spatial.transform import Rotation
+
+    tipped = seated["book"].copy()
+    tipped[:3, :3] = tipped[:3, :3] @ Rotation.from_euler("y", 20, degrees=True).as_matrix()
+    assert not task.success(layout, WorldState(dict(seated, book=tipped)))[0]
+    raised = seated["book"].copy()
+    raised[2, 3] += 0.03
+    ok, reason = task.success(layout, WorldState(dict(seated, book=raised)))
+    assert not ok and "not seated" in reason
+
+
 def test_the_phone_depth_is_coarse_noisy_and_breaks_at_edges():
     from sim_eval.robot.phone import PhoneParams, sensor_images
 

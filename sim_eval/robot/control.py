@@ -69,7 +69,10 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     else:
         raise ValueError(f"grasp approach must be 'down' or 'forward', got {spec.approach!r}")
     R = np.stack([np.cross(y, z), y, z], -1)
-    if R_prev is not None and closed_prev and spec.hold_yaw_closed:
+    if spec.yaw_source not in ("first_closed", "last_open"):
+        raise ValueError(f"grasp yaw_source must be 'first_closed' or 'last_open', got {spec.yaw_source!r}")
+    closing = bool(action_base[6] > 0) and spec.yaw_source == "last_open"
+    if R_prev is not None and (closed_prev or closing) and spec.hold_yaw_closed:
         R = R_prev  # closed, the tips are ~1.5 cm apart and their direction is noise: the wrist holds
     elif R_prev is not None and np.trace(R_prev.T @ R) < np.trace(R_prev.T @ (R @ np.diag([-1.0, -1.0, 1.0]))):
         R = R @ np.diag([-1.0, -1.0, 1.0])  # the same grasp, the closing axis reversed

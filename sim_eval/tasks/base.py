@@ -129,6 +129,10 @@ class GraspSpec:
     # constant; 0: the demonstrators' pinch axis lies across the object, as the simulated ones' does)
     closing_yaw_offset_deg: float = 0.0
     hold_yaw_closed: bool = True  # the orientation set while the gripper was open is kept while it is closed
+    # where that orientation is read: "first_closed" (the tips of the first closed action, the hand part way
+    # shut) or "last_open" (the last open action's: the hand still open, its tips farthest apart). A held
+    # object takes the pads' yaw, so a task that needs the object's yaw kept (the book) reads the open hand's
+    yaw_source: str = "first_closed"
     pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
     min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
 

@@ -27,7 +27,7 @@ SMALL = RecordParams(width=256)
 def recs(tmp_path_factory):
     root = tmp_path_factory.mktemp("recs")
     out = {}
-    for task in ("bread", "oven", "fruit"):
+    for task in ("bread", "oven", "fruit", "book"):
         record_episode(task, 7, SMALL, root / task)
         out[task] = root / task
     record_episode("bread", 8, dataclasses.replace(SMALL, demos_per_recording=3), root / "multi")
@@ -46,7 +46,7 @@ def _gt(folder: Path):
     return np.load(folder / "ground_truth/frames.npz"), json.loads((folder / "ground_truth/episode.json").read_text())
 
 
-@pytest.mark.parametrize("task", ["bread", "oven", "fruit"])
+@pytest.mark.parametrize("task", ["bread", "oven", "fruit", "book"])
 def test_every_demo_ends_in_success_and_mps_files_read_back_with_projectaria(recs, task):
     from projectaria_tools.core import mps
     from projectaria_tools.core.mps import hand_tracking as ht

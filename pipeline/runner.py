@@ -362,7 +362,10 @@ class Runner:
         return manifest
 
     # -- per-episode stages between two fan-ins
-    def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar) -> None:
+    def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar, alone: bool = False) -> None:
+        """Submit the per-episode stages ``names`` for ``eids`` and collect them. An episode whose task was
+        lost with its worker is run again by itself afterwards (``alone``): a worker killed for one task
+        takes down the others queued on it, and those must not be reported for the one that did it."""
         futures = []
         meta: dict[int, tuple[str, str, str]] = {}  # id(future) -> (stage, episode, entry key)
         handles: dict[tuple[str, str], Any] = {}
@@ -405,6 +408,7 @@ class Runner:
         bar.total += len(futures)
         bar.refresh()
         corrupt = False
+        killed = False
         lost: list[tuple[str, str]] = []
         for fut in ex.as_completed(futures):
             try:
@@ -413,8 +417,9 @@ class Runner:
                 # it: killed for memory, a crash in native code), or an upstream task of it did
                 name, eid, key = meta[id(fut)]
                 r = {"stage": name, "episode": eid, "key": key, "status": "failed", "drop": None,
-                     "error": lost_task_error(e)}
+                     "error": lost_task_error(e, alone)}
                 lost.append((name, eid))
+                killed |= _is_killed_worker(e)
             results[r["stage"]][r["episode"]] = r
             if r["status"] == "computed":
                 self._computed.add((r["stage"], r["episode"]))
@@ -431,6 +436,11 @@ class Runner:
                 r = results[name][eid]
                 results[name][eid] = {**{k: v for k, v in r.items() if k != "error"}, "status": "skipped",
                                       "why": f"upstream failed: {', '.join(failed_up)}"}
+        if killed and not alone:
+            for eid in sorted({e for _, e in lost}):  # one episode at a time: nothing else shares its worker
+                for name in names:
+                    results[name].pop(eid, None)
+                self._flush(names, [eid], by_id, results, upstream_keys, plan, ex, bar, alone=True)
 
     def _fan_in(self, st: Stage, eids, results, upstream_keys, plan, ex, bar) -> None:
         info = self.info[st.name]
@@ -514,12 +524,17 @@ def _store_keys(path: Path) -> dict[str, str | None]:
         return {"build_key": None, "content_key": None}
 
 
-def lost_task_error(e: BaseException) -> str:
-    """The error of a task that never returned a result."""
+def _is_killed_worker(e: BaseException) -> bool:
     from distributed import KilledWorker
 
-    if isinstance(e, KilledWorker):
-        return (f"worker lost: every worker that ran it died ({e}); a worker is killed when it passes its "
+    return isinstance(e, KilledWorker)
+
+
+def lost_task_error(e: BaseException, alone: bool = False) -> str:
+    """The error of a task that never returned a result (``alone``: it was the only task on the cluster)."""
+    if _is_killed_worker(e):
+        where = " while it ran alone" if alone else ""
+        return (f"worker lost: every worker that ran it died{where} ({e}); a worker is killed when it passes its "
                 "memory limit (--worker-memory), or by a crash in native code")
     return f"{type(e).__name__}: {e}"
 

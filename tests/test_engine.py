@@ -422,6 +422,7 @@ def test_a_worker_killed_for_memory_is_retried_then_reported_and_the_batch_goes_
     assert rc == 1
     assert [(f["stage"], f["episode"]) for f in m["failed"]] == [("load", "ep002")]
     assert "worker lost" in m["failed"][0]["error"] and "memory limit" in m["failed"][0]["error"]
+    assert "while it ran alone" in m["failed"][0]["error"]  # the others queued on its worker were run again
     assert sorted(store_arrays(tmp_path)) == ["ep000", "ep001", "ep003"]
     assert "EGOZERO_WORKER_MEMORY" not in os.environ  # the limit was this run's only
 

@@ -219,6 +219,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # headless rendering in this process too (the sync scheduler renders here; Dask workers get it from
+    # executors.WORKER_ENV): without it MuJoCo found no OpenGL context and a rollout aborted
+    os.environ.setdefault("MUJOCO_GL", "egl")
     ap = build_parser(argv)
     args = ap.parse_args(argv)
     if args.verbose:

@@ -49,12 +49,12 @@ class _Stopped:
 
     name = "stopped"
 
-    def __init__(self, scene, keep, release=False):
+    def __init__(self, scene, keep, release=False, skip=()):
         from sim_eval.robot.oracle import interpolate, plan
         from sim_eval.tasks.base import Waypoint
 
         wps = plan(scene, scene.T_world_tcp())
-        wps = wps[:keep]
+        wps = [w for i, w in enumerate(wps) if i not in skip][:keep]
         if release:
             wps = wps + [Waypoint(wps[-1].T_world_tcp, False, 0.6)]
         self.cmds = interpolate(scene.T_world_tcp(), False, wps, 10.0)
@@ -126,6 +126,46 @@ def test_the_book_goes_in_only_when_it_is_seated_in_the_slot():
     raised[2, 3] += 0.03
     ok, reason = task.success(layout, WorldState(dict(seated, book=raised)))
     assert not ok and "not seated" in reason
+
+
+@pytest.mark.slow
+def test_the_board_counts_as_swept_only_when_the_crumbs_reach_its_far_end():
+    """The oracle sweeps the crumbs to the board's far end; a robot that does nothing, that lifts the broom and
+    puts it back without sweeping, or that sweeps while keeping the broom fails. The predicate on crumbs
+    placed by hand: where they start, 8 cm short of the strip, in it, past the far edge, off a side."""
+    from geometry.se3 import make_T
+    from sim_eval.robot.actors import NoopActor, OracleActor
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+    from sim_eval.tasks.broom import BOARD_HX, BOARD_HY, BOARD_T, CRUMB_XY, CRUMBS
+
+    r = _run("broom", lambda s: OracleActor(s, 10.0))
+    assert r["success"], r["reason"]
+    r = _run("broom", lambda s: NoopActor(s, 10.0))
+    assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
+    # lifted out of the basket, carried over the board, then put back: the stroke's three waypoints left out
+    r = _run("broom", lambda s: _Stopped(s, 99, skip=(5, 6, 7)))
+    assert not r["success"] and r["phase"] == "lifted, the crumbs not swept" and r["reason"].startswith("0 %"), r["reason"]
+    r = _run("broom", lambda s: _Stopped(s, 8))  # swept, the broom never put down nor let go
+    assert not r["success"] and r["phase"] == "held, never released", r["reason"]
+
+    task = get_task("broom")
+    layout = make_scene("broom", 1, EvalParams(split="dev")).layout
+    Tb = layout.poses["board"]
+
+    def at(xy):
+        return WorldState(dict(layout.poses, **{n: Tb @ make_T(np.eye(3), [x, y, BOARD_T]) for n, (x, y) in zip(CRUMBS, xy)}))
+
+    assert not task.success(layout, WorldState(layout.poses))[0]
+    assert not task.success(layout, at(np.c_[np.full(len(CRUMBS), BOARD_HX - 0.16), CRUMB_XY[:, 1]]))[0]
+    assert task.success(layout, at(np.c_[np.full(len(CRUMBS), BOARD_HX - 0.05), CRUMB_XY[:, 1]]))[0]
+    assert task.success(layout, at(np.c_[np.full(len(CRUMBS), BOARD_HX + 0.06), CRUMB_XY[:, 1]]))[0]
+    assert not task.success(layout, at(np.c_[np.full(len(CRUMBS), BOARD_HX - 0.05), np.full(len(CRUMBS), BOARD_HY + 0.1)]))[0]
+    most = np.c_[np.where(np.arange(len(CRUMBS)) < 14, BOARD_HX - 0.05, 0.0), CRUMB_XY[:, 1]]
+    assert task.success(layout, at(most))[0]  # 14 of 20 = 70 %
+    most[13, 0] = 0.0
+    assert not task.success(layout, at(most))[0]
 
 
 def test_the_phone_depth_is_coarse_noisy_and_breaks_at_edges():

@@ -102,6 +102,13 @@ class Demonstrator:
         T_palm = make_T(R, T_pinch[:3, 3] - R @ pinch_midpoint_palm(self.shape, closure))
         kp = keypoints_palm(self.shape, closure) @ R.T + T_palm[:3, 3]
         joints = self.joints(t)
+        poses = self._carried(t)
+        if self.task.pushed_objects:
+            poses.update(self._pushed(t))
+        return HandState(T_palm, kp, closure, poses, joints)
+
+    def _carried(self, t: float) -> dict[str, np.ndarray]:
+        """name -> T_world_object at t, the carried objects following the pinch (the others where they stand)."""
         poses = dict(self.layout.poses)
         for obj in {k.attach for k in self.keyframes if k.attach}:
             segs = [i for i, k in enumerate(self.keyframes) if k.attach == obj]
@@ -113,7 +120,24 @@ class Demonstrator:
             if t >= t0:
                 Tp, _ = self.pinch_pose(min(t, t1))
                 poses[obj] = Tp @ T_pinch_obj
-        return HandState(T_palm, kp, closure, poses, joints)
+        return poses
+
+    PUSH_DT = 1.0 / 60.0  # the tool rule's step (s): a tool moving 0.5 m/s goes 8 mm a step
+
+    def _pushed(self, t: float) -> dict[str, np.ndarray]:
+        """The pushed objects' poses at t: ``Task.push`` stepped on the fixed grid k * PUSH_DT from the start,
+        then one part step to t (not kept), so the poses at t do not depend on which times were asked before."""
+        names, dt = self.task.pushed_objects, self.PUSH_DT
+        k = int(np.floor(t / dt + 1e-9))
+        if not hasattr(self, "_push_k") or k < self._push_k:
+            self._push_k, self._push_state = 0, {n: self.layout.poses[n] for n in names}
+        while self._push_k < k:
+            a, b = self._push_k * dt, (self._push_k + 1) * dt
+            self._push_state = self.task.push(self.layout, self._carried(a), self._carried(b), self._push_state)
+            self._push_k += 1
+        if t > k * dt:
+            return dict(self.task.push(self.layout, self._carried(k * dt), self._carried(t), self._push_state))
+        return dict(self._push_state)
 
     def final_state(self) -> HandState:
         return self.state(self.duration)

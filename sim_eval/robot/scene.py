@@ -84,8 +84,9 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
         T = layout.poses[o.name]
         if o.movable:
             # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
-            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" friction="1.0 0.01 0.002" '
-                                     'condim="6"') for i, g in enumerate(o.geoms))
+            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" '
+                                     + (g.contact or 'friction="1.0 0.01 0.002" condim="6"'))
+                            for i, g in enumerate(o.geoms))
             bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}</body>')
         else:
             geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials) for i, g in enumerate(o.geoms))

@@ -25,6 +25,9 @@ class Geom:
     texture: str | None = None  # a look the task paints (Task.looks)
     rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
     euler: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the robot scene's contact attributes of a movable object's geom (MJCF: friction, condim, solref,
+    # solimp); empty: the movable default (sim_eval.robot.scene)
+    contact: str = ""
 
 
 def axis_rotation(axis: tuple[float, float, float], angle: float) -> np.ndarray:
@@ -180,6 +183,16 @@ class Task:
 
     def prompt(self, layout: Layout) -> str:
         return self.description
+
+    # ------------------------------------------------------------------ the recording world's tool effects
+    pushed_objects: tuple[str, ...] = ()  # objects a carried tool moves in the (kinematic) recording world
+
+    def push(self, layout: Layout, tool_prev: dict[str, np.ndarray], tool_now: dict[str, np.ndarray],
+             pushed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The recording world's rule for ``pushed_objects``: their poses (name -> T_world_object) after the
+        carried objects moved from ``tool_prev`` to ``tool_now`` (name -> T_world_object), over one short
+        step (at most 1/60 s). The robot scene has real contacts instead."""
+        return pushed
 
     # ------------------------------------------------------------------ the robot
     def oracle_plan(self, layout: Layout, T_world_tcp0: np.ndarray) -> list[Waypoint]:

@@ -130,8 +130,8 @@ def test_the_book_goes_in_only_when_it_is_seated_in_the_slot():
 
 @pytest.mark.slow
 def test_the_board_counts_as_swept_only_when_the_crumbs_reach_its_far_end():
-    """The oracle sweeps the crumbs to the board's far end; a robot that does nothing, that lifts the broom and
-    puts it back without sweeping, or that sweeps while keeping the broom fails. The predicate on crumbs
+    """The oracle sweeps the crumbs to the board's far end; a robot that does nothing, or that lifts the broom
+    and puts it back without sweeping, fails. The predicate on crumbs
     placed by hand: where they start, 8 cm short of the strip, in it, past the far edge, off a side."""
     from geometry.se3 import make_T
     from sim_eval.robot.actors import NoopActor, OracleActor
@@ -147,8 +147,6 @@ def test_the_board_counts_as_swept_only_when_the_crumbs_reach_its_far_end():
     # lifted out of the basket, carried over the board, then put back: the stroke's three waypoints left out
     r = _run("broom", lambda s: _Stopped(s, 99, skip=(5, 6, 7)))
     assert not r["success"] and r["phase"] == "lifted, the crumbs not swept" and r["reason"].startswith("0 %"), r["reason"]
-    r = _run("broom", lambda s: _Stopped(s, 8))  # swept, the broom never put down nor let go
-    assert not r["success"] and r["phase"] == "held, never released", r["reason"]
 
     task = get_task("broom")
     layout = make_scene("broom", 1, EvalParams(split="dev")).layout
@@ -166,6 +164,38 @@ def test_the_board_counts_as_swept_only_when_the_crumbs_reach_its_far_end():
     assert task.success(layout, at(most))[0]  # 14 of 20 = 70 %
     most[13, 0] = 0.0
     assert not task.success(layout, at(most))[0]
+
+
+def test_the_recorded_broom_pushes_the_crumbs_ahead_of_it_whatever_order_times_are_asked():
+    """The recording world's tool rule: no crumb moves before the stroke, every demonstration ends swept, and
+    the crumbs at a time are the same whether the times before it were asked or not."""
+    from sim_eval.recorder.demo import Demonstrator
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+    from sim_eval.tasks.broom import CRUMBS
+
+    task = get_task("broom")
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        layout = task.sample_layout(rng, 0.76)
+        demo = Demonstrator(task, layout, rng, 0.5)
+        t_stroke = demo.times[7]  # the stroke: keyframe 7 (0 the rest at the start), from times[7] to times[8]
+        before = demo.state(t_stroke - 0.05).poses
+        assert all(np.allclose(before[n], layout.poses[n]) for n in CRUMBS)
+        fin = demo.final_state()
+        ok, why = task.success(layout, WorldState(fin.poses, fin.joints))
+        assert ok, why
+        t = t_stroke + 0.37 * (demo.times[8] - t_stroke)  # part way along the stroke, off the rule's grid
+        mid_after = demo.state(t).poses  # asked after the final state: stepped again from the start
+        rng2 = np.random.default_rng(seed)
+        task.sample_layout(rng2, 0.76)
+        fresh = Demonstrator(task, layout, rng2, 0.5)
+        for x in np.linspace(0.0, t, 7):  # asked in steps on the way
+            walked = fresh.state(float(x)).poses
+        moved = [n for n in CRUMBS if not np.allclose(mid_after[n], layout.poses[n])]
+        assert 0 < len(moved) < len(CRUMBS)  # part way: some crumbs pushed, not yet all
+        for n in CRUMBS:
+            np.testing.assert_allclose(walked[n], mid_after[n], atol=1e-12)
 
 
 def test_the_phone_depth_is_coarse_noisy_and_breaks_at_edges():

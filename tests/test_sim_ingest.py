@@ -241,11 +241,12 @@ def test_bad_recordings_fail_with_file_and_cause_and_the_batch_goes_on(recs, tmp
 
 
 def test_record_command_is_cached_and_deterministic(tmp_path):
-    a = record(tmp_path / "a", "bread", 2, seed=3, params=SMALL, scheduler="sync", progress=False)
-    again = record(tmp_path / "a", "bread", 2, seed=3, params=SMALL, scheduler="sync", progress=False)
+    tiny = dataclasses.replace(SMALL, width=128, fps=5.0)  # byte-equality does not need big frames
+    a = record(tmp_path / "a", "bread", 2, seed=3, params=tiny, scheduler="sync", progress=False)
+    again = record(tmp_path / "a", "bread", 2, seed=3, params=tiny, scheduler="sync", progress=False)
     assert [r["status"] for r in a] == ["recorded", "recorded"]
     assert [r["status"] for r in again] == ["cached", "cached"]
-    b = record(tmp_path / "b", "bread", 1, seed=3, params=SMALL, scheduler="sync", progress=False)
+    b = record(tmp_path / "b", "bread", 1, seed=3, params=tiny, scheduler="sync", progress=False)
     assert b[0]["key"] == a[0]["key"]
     for rel in ("mps/slam/closed_loop_trajectory.csv", "mps/hand_tracking/hand_tracking_results.csv",
                 "hand_model/keypoints.npz"):

@@ -28,10 +28,11 @@ from sim_eval.world.textures import blobs
 from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
                    aligned_yaw, approach_yaw, down_rotation, pose2d, yaw_nearest, yaw_of)
 
-# the broom's head: bristles 5.6 x 15.6 x 1.8 cm under a 6 x 16 x 2.2 cm block; a 13 cm handle of 2.2 cm
-# diameter rising at 35 deg from the block's back
-BR_HX, BR_HY, BR_H = 0.028, 0.078, 0.018
-HEAD_HX, HEAD_HY, HEAD_H = 0.030, 0.080, 0.022
+# the broom's head: bristles 6.6 x 19.6 x 1.8 cm under a 7 x 20 x 2.2 cm block (its top, seen from the head
+# camera at 0.6-0.9 m and 35-50 deg, spans ~65 x 15 px at 512 px); a 13 cm handle of 2.2 cm diameter rising at
+# 35 deg from the block's back
+BR_HX, BR_HY, BR_H = 0.033, 0.098, 0.018
+HEAD_HX, HEAD_HY, HEAD_H = 0.035, 0.100, 0.022
 HANDLE_R, HANDLE_HALF, HANDLE_RISE = 0.011, 0.065, np.radians(35.0)
 _H0 = np.array([-HEAD_HX, 0.0, BR_H + 0.75 * HEAD_H])  # where the handle leaves the block (broom frame)
 _HD = np.array([-np.cos(HANDLE_RISE), 0.0, np.sin(HANDLE_RISE)])  # the handle's direction, away from the head
@@ -63,9 +64,9 @@ BROOM = ObjectSpec(
      Geom("box", (HEAD_HX, HEAD_HY, HEAD_H / 2), (0, 0, BR_H + HEAD_H / 2), texture="broom"),
      Geom("capsule", (HANDLE_R, HANDLE_HALF), tuple(_H0 + HANDLE_HALF * _HD), rgba=(0.80, 0.25, 0.20, 1.0),
           euler=(0.0, -(np.pi / 2 - HANDLE_RISE), 0.0))),
-    # on the head's top face (what the head camera sees), inset 1.5 cm from its edges, and its middle
-    {"top_fl": (0.015, -0.065, BR_H + HEAD_H), "top_fr": (0.015, 0.065, BR_H + HEAD_H),
-     "top_bl": (-0.015, -0.065, BR_H + HEAD_H), "top_br": (-0.015, 0.065, BR_H + HEAD_H),
+    # on the head's top face (what the head camera sees), inset 1.5-2 cm from its edges, and its middle
+    {"top_fl": (0.018, -0.08, BR_H + HEAD_H), "top_fr": (0.018, 0.08, BR_H + HEAD_H),
+     "top_bl": (-0.018, -0.08, BR_H + HEAD_H), "top_br": (-0.018, 0.08, BR_H + HEAD_H),
      "top_c": (0.0, 0.0, BR_H + HEAD_H)},
     radius=0.10, density=400.0,
 )
@@ -85,10 +86,9 @@ BASKET = ObjectSpec(
      Geom("box", (BASKET_T / 2, BASKET_IY + BASKET_T, BASKET_WALL / 2), (_BX, 0, BASKET_BASE + BASKET_WALL / 2), texture="basket"),
      Geom("box", (BASKET_IX, BASKET_T / 2, BASKET_WALL / 2), (0, -_BY, BASKET_BASE + BASKET_WALL / 2), texture="basket"),
      Geom("box", (BASKET_IX, BASKET_T / 2, BASKET_WALL / 2), (0, _BY, BASKET_BASE + BASKET_WALL / 2), texture="basket")),
-    # on the near wall's outer face (the person's side), 1 cm below its top
-    {"wall_l": (-_BX - BASKET_T / 2, -0.08, BASKET_BASE + BASKET_WALL - 0.01),
-     "wall_r": (-_BX - BASKET_T / 2, 0.08, BASKET_BASE + BASKET_WALL - 0.01),
-     "wall_c": (-_BX - BASKET_T / 2, 0.0, BASKET_BASE + BASKET_WALL - 0.012)},
+    # no points: its near wall, 3.8 x 24 cm, is ~10 px tall at 512 px (the classical matcher found it in 1 of
+    # 4 demonstrations of 40), and where the broom starts says where the basket is
+    {},
     movable=False, radius=0.13,
 )
 CRUMB_SPECS = tuple(
@@ -107,16 +107,17 @@ def _board_outline(spec: ObjectSpec) -> list[tuple[float, float, float]]:
     return [(sx * BOARD_HX, sy * BOARD_HY, BOARD_T) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
 
 
-def _wall_outline(spec: ObjectSpec) -> list[tuple[float, float, float]]:
-    x, w = -_BX - BASKET_T / 2, BASKET_IY + BASKET_T
-    return [(x, -w, 0.0), (x, w, 0.0), (x, w, BASKET_BASE + BASKET_WALL), (x, -w, BASKET_BASE + BASKET_WALL)]
-
-
 def _paint_head(rng, n, size):
-    img = (np.array([60, 120, 190]) * (0.75 + 0.35 * n)).clip(0, 255).astype(np.uint8)
-    blobs(rng, img, 60, 2, 7, [(240, 240, 240), (30, 30, 60), (240, 200, 60)])
-    cv2.rectangle(img, (0, 0), (size // 5, size - 1), (240, 200, 60), -1)  # a band at one end: fixes the rotation
-    cv2.circle(img, (2 * size // 3, size // 2), size // 8, (200, 50, 40), -1, lineType=cv2.LINE_AA)
+    """Coarse, high-contrast marks: the head's top is ~15 px deep in the head camera, so anything finer than
+    a sixth of the texture blurs away (a first look with 2-7 px discs left SIFT nothing to match)."""
+    palette = [(60, 120, 190), (240, 200, 60), (240, 240, 240), (30, 30, 60), (200, 50, 40), (60, 160, 80)]
+    img = np.zeros((size, size, 3), np.uint8)
+    k = size // 3
+    for i in range(3):  # a 3 x 3 patchwork of colours, no two neighbours alike
+        for j in range(3):
+            img[i * k:(i + 1) * k + (size - 3 * k) * (i == 2), j * k:(j + 1) * k + (size - 3 * k) * (j == 2)] = palette[(2 * i + j) % 6]
+    img = (img * (0.8 + 0.3 * n)).clip(0, 255).astype(np.uint8)
+    blobs(rng, img, 7, size // 14, size // 8, [(240, 240, 240), (30, 30, 60), (240, 120, 30)])
     return img
 
 
@@ -160,10 +161,8 @@ class Broom(Task):
     # the pinch closes across the handle; the TCP (the pads' tips) 1 cm below its axis: the 2 cm pads centred on it
     grasp = GraspSpec("down", "thumb_index", pad_offset_m=0.010)
     horizon_steps = 140  # control steps at 10 Hz (the demonstrations take 8-13 s)
-    label_groups = {"broom": [f"broom/{k}" for k in BROOM.keypoints], "board": [f"board/{k}" for k in BOARD.keypoints],
-                    "basket": [f"basket/{k}" for k in BASKET.keypoints]}
-    part_outlines = {"broom": ("broom", _head_outline), "board": ("board", _board_outline),
-                     "basket": ("basket", _wall_outline)}
+    label_groups = {"broom": [f"broom/{k}" for k in BROOM.keypoints], "board": [f"board/{k}" for k in BOARD.keypoints]}
+    part_outlines = {"broom": ("broom", _head_outline), "board": ("board", _board_outline)}
     pushed_objects = CRUMBS
     paper = {"vision": 0, "affordance": 0, "no_augmentation": 0, "mono_depth": 0, "egozero": 9, "privileged": None}
 

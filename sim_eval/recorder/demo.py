@@ -45,6 +45,8 @@ class Demonstrator:
         first = next(i for i, k in enumerate(self.keyframes) if k.closure >= 0.99)
         self.t_grasp = float(self.times[first + 1])  # the pinch closes at the end of that segment
         self._attach_cache: dict[str, tuple[float, np.ndarray]] = {}
+        # the pushed objects' state on the rule's grid (``_pushed``): step k, poses, the carried poses at k * PUSH_DT
+        self._push_k, self._push_state, self._push_tool = 0, {n: layout.poses[n] for n in task.pushed_objects}, None
 
     def _seg(self, t: float) -> tuple[int, float]:
         i = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.keyframes)))
@@ -127,16 +129,18 @@ class Demonstrator:
     def _pushed(self, t: float) -> dict[str, np.ndarray]:
         """The pushed objects' poses at t: ``Task.push`` stepped on the fixed grid k * PUSH_DT from the start,
         then one part step to t (not kept), so the poses at t do not depend on which times were asked before."""
-        names, dt = self.task.pushed_objects, self.PUSH_DT
+        dt = self.PUSH_DT
         k = int(np.floor(t / dt + 1e-9))
-        if not hasattr(self, "_push_k") or k < self._push_k:
-            self._push_k, self._push_state = 0, {n: self.layout.poses[n] for n in names}
+        if k < self._push_k:
+            self._push_k, self._push_state, self._push_tool = 0, {n: self.layout.poses[n] for n in self._push_state}, None
+        if self._push_tool is None:
+            self._push_tool = self._carried(self._push_k * dt)
         while self._push_k < k:
-            a, b = self._push_k * dt, (self._push_k + 1) * dt
-            self._push_state = self.task.push(self.layout, self._carried(a), self._carried(b), self._push_state)
-            self._push_k += 1
+            tool = self._carried((self._push_k + 1) * dt)
+            self._push_state = self.task.push(self.layout, self._push_tool, tool, self._push_state)
+            self._push_k, self._push_tool = self._push_k + 1, tool
         if t > k * dt:
-            return dict(self.task.push(self.layout, self._carried(k * dt), self._carried(t), self._push_state))
+            return dict(self.task.push(self.layout, self._push_tool, self._carried(t), self._push_state))
         return dict(self._push_state)
 
     def final_state(self) -> HandState:

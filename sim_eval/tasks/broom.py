@@ -28,8 +28,8 @@ from sim_eval.world.textures import blobs
 from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
                    aligned_yaw, approach_yaw, down_rotation, pose2d, yaw_nearest, yaw_of)
 
-# the broom's head: bristles 6.6 x 19.6 x 1.8 cm under a 7 x 20 x 2.2 cm block (its top, seen from the head
-# camera at 0.6-0.9 m and 35-50 deg, spans ~65 x 15 px at 512 px); a 13 cm handle of 2.2 cm diameter rising at
+# the broom's head: bristles 6.6 x 19.6 x 1.8 cm under a 7 x 20 x 2.2 cm block (its top projects to 560-1030 px^2
+# at 512 px on 10 dev recordings' first frames; the first design's 6 x 16 cm, 380-710); a 13 cm handle of 2.2 cm diameter rising at
 # 35 deg from the block's back
 BR_HX, BR_HY, BR_H = 0.033, 0.098, 0.018
 HEAD_HX, HEAD_HY, HEAD_H = 0.035, 0.100, 0.022
@@ -86,8 +86,8 @@ BASKET = ObjectSpec(
      Geom("box", (BASKET_T / 2, BASKET_IY + BASKET_T, BASKET_WALL / 2), (_BX, 0, BASKET_BASE + BASKET_WALL / 2), texture="basket"),
      Geom("box", (BASKET_IX, BASKET_T / 2, BASKET_WALL / 2), (0, -_BY, BASKET_BASE + BASKET_WALL / 2), texture="basket"),
      Geom("box", (BASKET_IX, BASKET_T / 2, BASKET_WALL / 2), (0, _BY, BASKET_BASE + BASKET_WALL / 2), texture="basket")),
-    # no points: its near wall, 3.8 x 24 cm, is ~10 px tall at 512 px (the classical matcher found it in 1 of
-    # 4 demonstrations of 40), and where the broom starts says where the basket is
+    # no points: its near wall, 3.8 x 24 cm, projects to 390-840 px^2 at 512 px, and the classical matcher
+    # failed on it in 69 of the first design's 100 demonstrations; where the broom starts says where the basket is
     {},
     movable=False, radius=0.13,
 )
@@ -230,12 +230,12 @@ class Broom(Task):
         board_top = layout.poses["board"][2, 3] + BOARD_T
         if T[2, 3] > board_top + 0.004:  # the bristles' bottom above the crumbs' middle: nothing is pushed
             return pushed
-        back = (np.linalg.inv(tool_prev["broom"]) @ T)[0, 3]  # how far the head moved forward this step
+        forward = (np.linalg.inv(tool_prev["broom"]) @ T)[0, 3]  # how far the head moved forward this step
+        ahead = FRONT_X + CRUMB_HALF[0]
         out = dict(pushed)
         for n, Tc in pushed.items():
             p = T_broom_world[:3, :3] @ Tc[:3, 3] + T_broom_world[:3, 3]
-            ahead = FRONT_X + CRUMB_HALF[0]
-            if abs(p[1]) < BR_HY and -BR_HX - max(back, 0.0) < p[0] < ahead and p[2] < 0.01:
+            if abs(p[1]) < BR_HY and -BR_HX - max(forward, 0.0) < p[0] < ahead and p[2] < 0.01:
                 p = np.array([ahead, p[1], p[2]])
                 q = T[:3, :3] @ p + T[:3, 3]
                 out[n] = make_T(Tc[:3, :3], [q[0], q[1], Tc[2, 3]])

@@ -1,5 +1,6 @@
 """The simulated tasks' layouts: what each randomises, and what stays observable."""
 import numpy as np
+import pytest
 
 from sim_eval.tasks import get_task
 from sim_eval.tasks.base import place_apart as _place
@@ -53,3 +54,24 @@ def test_the_bowls_points_lie_on_its_surfaces_the_wall_points_on_the_faces_the_p
             assert (0, -1.0) in on and p[0] > 0, name
         if name.startswith("near"):  # the outer face (local +x) of a wall on the person's side
             assert (0, 1.0) in on and p[0] < 0, name
+
+
+def test_a_further_reference_view_is_told_apart_by_the_side_the_camera_sees_the_object_from():
+    """``view_azimuths``: the camera's azimuth in the object's frame, whatever the object's own yaw (a known
+    answer), and in a part's object's frame for a part group (the broom's head)."""
+    from geometry.se3 import inv, make_T
+    from scipy.spatial.transform import Rotation
+
+    from sim_eval.recorder.labels import view_azimuths
+    from sim_eval.tasks import get_task
+
+    spec = get_task("broom")
+    for yaw in (0.0, 0.7, -2.5):
+        T_world_obj = make_T(Rotation.from_euler("z", yaw).as_matrix(), [0.3, -0.2, 0.8])
+        cam_obj = np.array([-0.5, 0.5, 0.4])  # the camera behind and to the left of the object, above it
+        T_world_cam = make_T(np.eye(3), T_world_obj[:3, :3] @ cam_obj + T_world_obj[:3, 3])
+        poses_cam = {"broom": inv(T_world_cam) @ T_world_obj}
+        az = view_azimuths(spec, ["broom"], poses_cam)
+        assert np.degrees(az[0]) == pytest.approx(135.0, abs=1e-6)
+    # the broom's labels hold one further view of the head, and the task asks for a different side
+    assert spec.extra_views == (("broom",), 1) and spec.extra_view_spread_deg >= 20.0

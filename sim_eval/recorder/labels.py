@@ -111,6 +111,17 @@ def _regions(task: str, groups: dict[str, list[str]], cam, poses_cam: dict, lut:
     return regions
 
 
+def view_azimuths(spec, groups, poses_cam: dict) -> np.ndarray:
+    """(G,) the azimuth (rad) of the camera seen from each group's object, in that object's frame (x towards
+    y); ``poses_cam``: T_cam_object per object. A group is an object, or a part (``part_outlines``) of one."""
+    out = []
+    for g in groups:
+        obj = spec.part_outlines[g][0] if g in spec.part_outlines else g
+        p_obj_cam = np.linalg.inv(poses_cam[obj])[:3, 3]  # the camera's centre in the object's frame
+        out.append(np.arctan2(p_obj_cam[1], p_obj_cam[0]))
+    return np.array(out)
+
+
 def _uv_json(names, uv) -> dict:
     return {n: [round(float(u), 2), round(float(v), 2)] for n, (u, v) in zip(names, uv)}
 
@@ -139,15 +150,23 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     view_groups, count = spec.extra_views
     mine = [n for g in view_groups for n in groups[g]]  # the points the further views label
     sub = {g: groups[g] for g in view_groups}
+    # optional: each further view sees the groups' objects from an azimuth (in the object's frame) at least this
+    # far from every view already taken, the main reference's included (0: the next seeds that show them)
+    spread = np.radians(getattr(spec, "extra_view_spread_deg", 0.0))
+    taken = [view_azimuths(spec, view_groups, poses)]
     views, s = [], seed
     while len(views) < count:  # the next reserved seeds whose first frame shows every one of those points
         s += 1
-        if s > seed + 4 * count + 8:
+        if s > seed + 4 * count + 8 + (40 if spread else 0):
             raise RuntimeError(f"{task}: only {len(views)} of {count} further reference views show {view_groups}")
         v_img, v_cam, v_poses, v_names, v_pts = _reference(task, s, width)
         v_uv, v_vis = v_cam.project(v_pts[[v_names.index(n) for n in mine]])
         if not v_vis.all():
             continue
+        az = view_azimuths(spec, view_groups, v_poses)
+        if spread and any(np.min(np.abs(np.angle(np.exp(1j * (az - t))))) < spread for t in taken):
+            continue
+        taken.append(az)
         image = f"reference_{len(views) + 1}.png"
         cv2.imwrite(str(out_dir / image), v_img)
         views.append({"image": image, "groups": list(view_groups), "points": _uv_json(mine, v_uv),

@@ -40,8 +40,10 @@ GRIP_S = 0.09  # the hand takes the handle this far along it (m)
 GRIP_LOCAL = _H0 + GRIP_S * _HD  # a point on the handle's axis (broom frame)
 FRONT_X = BR_HX  # the bristles' front face (broom frame x)
 
-# the board: 40 x 34 x 1.5 cm; the crumbs' target: its far 8 cm, or past its far edge
-BOARD_HX, BOARD_HY, BOARD_T = 0.20, 0.17, 0.015
+# the board: 40 x 40 x 1.5 cm (its points 5 cm from the side edges and 5 cm outside the swept strip: at 34 cm
+# wide, 3 cm from the edges, the tracking window held the edge and points slid along it, 4-8 px on 6 dev
+# recordings); the crumbs' target: its far 8 cm, or past its far edge
+BOARD_HX, BOARD_HY, BOARD_T = 0.20, 0.20, 0.015
 TARGET_X = BOARD_HX - 0.08
 SUCCESS_FRACTION = 0.7
 # the basket: a 10 x 22 cm tray with 3 cm walls, 1 cm thick
@@ -73,9 +75,9 @@ BROOM = ObjectSpec(
 BOARD = ObjectSpec(
     "board", "a wooden board",
     (Geom("box", (BOARD_HX, BOARD_HY, BOARD_T / 2), (0, 0, BOARD_T / 2), texture="board"),),
-    # on its top face, 3 cm in from the side edges: outside the strip the broom sweeps
-    {"top_nl": (-0.16, -0.14, BOARD_T), "top_nr": (-0.16, 0.14, BOARD_T), "top_fl": (0.16, -0.14, BOARD_T),
-     "top_fr": (0.16, 0.14, BOARD_T), "top_ml": (0.0, -0.14, BOARD_T), "top_mr": (0.0, 0.14, BOARD_T)},
+    # on its top face, 5 cm in from the side edges and 4 cm from the ends: outside the strip the broom sweeps
+    {"top_nl": (-0.16, -0.15, BOARD_T), "top_nr": (-0.16, 0.15, BOARD_T), "top_fl": (0.16, -0.15, BOARD_T),
+     "top_fr": (0.16, 0.15, BOARD_T), "top_ml": (0.0, -0.15, BOARD_T), "top_mr": (0.0, 0.15, BOARD_T)},
     movable=False, radius=0.22,
 )
 _BX, _BY = BASKET_IX + BASKET_T / 2, BASKET_IY + BASKET_T / 2  # the walls' centre lines
@@ -163,6 +165,11 @@ class Broom(Task):
     horizon_steps = 140  # control steps at 10 Hz (the demonstrations take 8-13 s)
     label_groups = {"broom": [f"broom/{k}" for k in BROOM.keypoints], "board": [f"board/{k}" for k in BOARD.keypoints]}
     part_outlines = {"broom": ("broom", _head_outline), "board": ("board", _board_outline)}
+    # the handle crosses the head's top differently when the basket lies left of the board than right of it:
+    # on 8 dev recordings the one reference view (basket on the right) missed the broom in 2 of the 3 with the
+    # basket on the left; a further view from another side (the next 4 reserved seeds all had it on the right)
+    extra_views = (("broom",), 1)
+    extra_view_spread_deg = 20.0
     pushed_objects = CRUMBS
     paper = {"vision": 0, "affordance": 0, "no_augmentation": 0, "mono_depth": 0, "egozero": 9, "privileged": None}
 
@@ -173,7 +180,7 @@ class Broom(Task):
         # the basket beside the board's near half, square to it, on the side with more room
         side = -np.sign(by) if abs(by) > 0.02 else rng.choice([-1.0, 1.0])
         c, s = np.cos(yaw), np.sin(yaw)
-        off = np.array([rng.uniform(-0.14, -0.06), side * rng.uniform(0.30, 0.34)])
+        off = np.array([rng.uniform(-0.14, -0.06), side * rng.uniform(0.33, 0.37)])  # 1.5-5.5 cm clear of the board
         kx, ky = bx + c * off[0] - s * off[1], by + s * off[0] + c * off[1]
         T_basket = pose2d(kx, ky, yaw, table_height)
         poses = {"board": T_board, "basket": T_basket,

@@ -34,6 +34,31 @@ def test_tcp_is_the_fingertip_midpoint_and_closes_along_thumb_to_index():
     assert np.isclose(T3[2, 3], get_task("bread").grasp.min_height_m)
 
 
+def test_the_first_command_takes_the_grasp_orientation_nearer_the_arms_start():
+    """Of a parallel gripper's two equivalent yaws (the closing axis either way), the first command takes the one
+    nearer the TCP's start orientation; later ones stay continuous; a first action already closed holds nothing."""
+    from sim_eval.robot.control import Retargeter
+
+    yaw = lambda R: np.degrees(np.arctan2(R[1, 0], R[0, 0]))  # noqa: E731
+    R_start = np.diag([1.0, -1.0, -1.0])  # pointing down, yaw 0
+    spec = GraspSpec("down", "thumb_index")
+    for thumb_index_deg, first_yaw in ((-10.0, 80.0), (170.0, 80.0), (-170.0, -80.0), (10.0, -80.0)):
+        d = np.array([np.cos(np.radians(thumb_index_deg)), np.sin(np.radians(thumb_index_deg)), 0.0])
+        for closed in (-1.0, 1.0):
+            r = Retargeter(spec, 0.0, R_start)
+            T, c = r(np.r_[[0.4, 0, 0.1] - 0.03 * d, [0.4, 0, 0.1] + 0.03 * d, closed])
+            assert yaw(T[:3, :3]) == pytest.approx(first_yaw, abs=1e-6) and c == (closed > 0)
+        # open, the next command, the hand turned 30 deg further, follows continuously (not back across 0)
+        r = Retargeter(spec, 0.0, R_start)
+        T, _ = r(np.r_[[0.4, 0, 0.1] - 0.03 * d, [0.4, 0, 0.1] + 0.03 * d, -1.0])
+        d2 = np.array([np.cos(np.radians(thumb_index_deg - 30)), np.sin(np.radians(thumb_index_deg - 30)), 0.0])
+        T2, _ = r(np.r_[[0.4, 0, 0.1] - 0.03 * d2, [0.4, 0, 0.1] + 0.03 * d2, -1.0])
+        assert abs(((yaw(T2[:3, :3]) - yaw(T[:3, :3]) + 180) % 360) - 180) == pytest.approx(30.0, abs=1e-6)
+    # without a start orientation the hand's own sign decides (the behaviour before)
+    T, _ = Retargeter(spec)(np.r_[[0.4, 0.03, 0.1], [0.4, -0.03, 0.1], -1.0])
+    assert yaw(T[:3, :3]) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
     spec = GraspSpec("forward", "across", pitch_deg=40.0)
     thumb, index = np.array([0.6, -0.05, 0.2]), np.array([0.6, 0.05, 0.2])  # along a bar parallel to y

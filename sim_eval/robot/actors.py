@@ -103,7 +103,8 @@ class PolicyActor:
         self._reset_common()
 
     def _reset_common(self) -> None:
-        self.retarget = Retargeter(self.spec, self.obs.table_z_base)
+        R_base_tcp0 = (se3.inv(self.obs.T_world_base) @ self.obs.T_world_tcp0)[:3, :3]
+        self.retarget = Retargeter(self.spec, self.obs.table_z_base, R_base_tcp0)
         self.pacer.reset()
         self.taken, self.done = 0, False
 

@@ -83,17 +83,28 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
 
 class Retargeter:
     """A stream of actions (7,) in the base frame -> TCP commands (``tcp_from_action``), carrying the last
-    command's orientation and gripper for the wrist's continuity."""
+    command's orientation and gripper for the wrist's continuity.
 
-    def __init__(self, spec: GraspSpec, table_z: float = 0.0):
+    ``R_base_tcp_start`` (3, 3): the arm's TCP orientation before the first action. The first command takes,
+    of its two equivalent orientations, the one nearer it (as the oracle and the affordance baseline do);
+    without it the first command's closing axis kept the hand's thumb -> index sign, and where that was the
+    far one the wrist turned up to half a turn towards its joint limit: on the book's `dev` and `test` policy
+    runs the arm then stalled 35 cm from its command in 15 of 45 episodes (commanded yaws beyond -96 deg)."""
+
+    def __init__(self, spec: GraspSpec, table_z: float = 0.0, R_base_tcp_start: np.ndarray | None = None):
         self.spec, self.table_z = spec, table_z
-        self.R_prev: np.ndarray | None = None
+        self.R_prev: np.ndarray | None = None if R_base_tcp_start is None else np.asarray(R_base_tcp_start, float)
         self.closed_prev = False
+        self.sent = False
 
     def __call__(self, action_base: np.ndarray) -> tuple[np.ndarray, bool]:
-        T, closed = tcp_from_action(np.asarray(action_base, float), self.spec, self.R_prev, self.table_z,
-                                    self.closed_prev)
-        self.R_prev, self.closed_prev = T[:3, :3], closed
+        a = np.asarray(action_base, float)
+        if not self.sent:  # the start orientation picks the sign only: a first action already closed holds nothing
+            a = a.copy()
+            a[6] = -1.0
+        T, _ = tcp_from_action(a, self.spec, self.R_prev, self.table_z, self.closed_prev)
+        closed = bool(action_base[6] > 0)
+        self.R_prev, self.closed_prev, self.sent = T[:3, :3], closed, True
         return T, closed
 
 

@@ -59,6 +59,15 @@ def test_the_first_command_takes_the_grasp_orientation_nearer_the_arms_start():
     assert yaw(T[:3, :3]) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_the_release_latch_keeps_the_gripper_open_after_a_held_grasp_only():
+    from sim_eval.robot.control import ReleaseLatch
+
+    seq = [-1, 1, 1, -1, 1, 1, 1, -1, 1, 1, -1]  # a 2-step flicker, a 3-step grasp, a re-grasp after it
+    assert [ReleaseLatch(0)(g) for g in seq] == seq
+    latch = ReleaseLatch(3)
+    assert [latch(g) for g in seq] == [-1, 1, 1, -1, 1, 1, 1, -1, -1, -1, -1]
+
+
 def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
     spec = GraspSpec("forward", "across", pitch_deg=40.0)
     thumb, index = np.array([0.6, -0.05, 0.2]), np.array([0.6, 0.05, 0.2])  # along a bar parallel to y

@@ -14,7 +14,7 @@ import numpy as np
 from geometry import se3
 from sim_eval.tasks import get_task
 
-from .control import ControlParams, Pacer, Retargeter, tcp_from_action
+from .control import ControlParams, Pacer, ReleaseLatch, Retargeter, tcp_from_action
 from .perception import PhonePoints
 from .scene import RobotScene
 
@@ -95,6 +95,7 @@ class PolicyActor:
         self.steps = get_task(task).horizon_steps
         c = control or ControlParams()
         self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
+        self.latch_steps = c.release_latch_steps
 
     def reset(self, obs: Observation) -> None:
         self.obs = obs
@@ -107,6 +108,7 @@ class PolicyActor:
         self.retarget = Retargeter(self.spec, self.obs.table_z_base, R_base_tcp0)
         self.pacer.reset()
         self.taken, self.done = 0, False
+        self.latch = ReleaseLatch(self.latch_steps)
 
     def observe(self, T_world_tcp: np.ndarray) -> None:
         self.pacer.observe(T_world_tcp)
@@ -120,7 +122,7 @@ class PolicyActor:
         a = self.agent.step()
         self.taken += 1
         tips = se3.apply(self.obs.T_base_cam, np.stack([a[:3], a[3:6]])[None])[0]
-        T_base_tcp, closed = self.retarget(np.concatenate([tips[0], tips[1], a[6:7]]))
+        T_base_tcp, closed = self.retarget(np.concatenate([tips[0], tips[1], [self.latch(float(a[6]))]]))
         return self.pacer.sent((self.obs.T_world_base @ T_base_tcp, closed))
 
     def finished(self) -> bool:

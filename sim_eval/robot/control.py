@@ -108,6 +108,25 @@ class Retargeter:
         return T, closed
 
 
+class ReleaseLatch:
+    """One grasp, one release: a gripper stream (+1 closed, -1 open) passes unchanged until it has been closed
+    for ``steps`` consecutive actions and then opens; from then on it stays open. ``steps = 0``: never latches."""
+
+    def __init__(self, steps: int):
+        self.steps, self.closed_run, self.released = steps, 0, False
+
+    def __call__(self, grip: float) -> float:
+        if not self.steps:
+            return grip
+        if self.released:
+            return -1.0
+        if grip > 0:
+            self.closed_run += 1
+        else:
+            self.released, self.closed_run = self.closed_run >= self.steps, 0
+        return grip
+
+
 @dataclass(frozen=True)
 class ControlParams:
     control_hz: float = 10.0
@@ -117,6 +136,10 @@ class ControlParams:
     # command, or after ``max_wait_steps`` control steps; max_wait_steps = 0: one action per control step
     advance_tol_m: float = 0.008
     max_wait_steps: int = 10
+    # not in the paper: once the policy's gripper has been closed for this many consecutive actions and then
+    # opens, it stays open for the rest of the episode (every task here is one grasp and one release);
+    # 0: the policy's gripper as predicted
+    release_latch_steps: int = 0
 
 
 class Pacer:

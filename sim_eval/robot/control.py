@@ -89,7 +89,7 @@ class Retargeter:
     of its two equivalent orientations, the one nearer it (as the oracle and the affordance baseline do);
     without it the first command's closing axis kept the hand's thumb -> index sign, and where that was the
     far one the wrist turned up to half a turn towards its joint limit: on the book's `dev` and `test` policy
-    runs the arm then stalled 35 cm from its command in 15 of 45 episodes (commanded yaws beyond -96 deg)."""
+    runs the arm then stalled 35 cm from its command in 14 of 45 episodes (commanded yaws beyond -96 deg)."""
 
     def __init__(self, spec: GraspSpec, table_z: float = 0.0, R_base_tcp_start: np.ndarray | None = None):
         self.spec, self.table_z = spec, table_z

@@ -232,7 +232,7 @@ def test_replay_waits_for_the_arm_then_moves_on():
     acts[:, 2] = acts[:, 5] = 0.05
     acts[:, 6] = -1.0
     a = ReplayActor(acts, np.eye(4), "bread", advance_tol_m=0.008, max_wait_steps=2)
-    a.reset(SimpleNamespace(T_world_base=np.eye(4), table_z_base=0.0))
+    a.reset(SimpleNamespace(T_world_base=np.eye(4), table_z_base=0.0, T_world_tcp0=np.diag([1.0, -1.0, -1.0, 1.0])))
     T0, _ = a.act()
     far = T0.copy()
     far[0, 3] -= 0.05
@@ -267,6 +267,7 @@ def test_the_policy_actor_is_paced_to_the_arm_and_stops_after_its_steps():
     actor.steps = 2
     start = np.array([0.4, 0.0, 0.05, 0.4, 0.04, 0.05, -1.0])
     actor.reset(SimpleNamespace(T_world_base=np.eye(4), T_base_cam=np.eye(4), table_z_base=0.0,
+                                T_world_tcp0=np.diag([1.0, -1.0, -1.0, 1.0]),
                                 points=SimpleNamespace(points_cam=np.zeros((3, 3))), start_action_cam=start))
     T0, _ = actor.act()
     assert np.isclose(T0[0, 3], 0.45, atol=1e-6) and actor.taken == 1

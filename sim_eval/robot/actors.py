@@ -104,8 +104,7 @@ class PolicyActor:
         self._reset_common()
 
     def _reset_common(self) -> None:
-        R_base_tcp0 = (se3.inv(self.obs.T_world_base) @ self.obs.T_world_tcp0)[:3, :3]
-        self.retarget = Retargeter(self.spec, self.obs.table_z_base, R_base_tcp0)
+        self.retarget = Retargeter.for_observation(self.spec, self.obs)
         self.pacer.reset()
         self.taken, self.done = 0, False
         self.latch = ReleaseLatch(self.latch_steps)

@@ -97,6 +97,11 @@ class Retargeter:
         self.closed_prev = False
         self.sent = False
 
+    @classmethod
+    def for_observation(cls, spec: GraspSpec, obs) -> "Retargeter":
+        """Seeded with the arm's start orientation in the base frame (``obs.T_world_base``, ``obs.T_world_tcp0``)."""
+        return cls(spec, obs.table_z_base, (se3.inv(obs.T_world_base) @ obs.T_world_tcp0)[:3, :3])
+
     def __call__(self, action_base: np.ndarray) -> tuple[np.ndarray, bool]:
         a = np.asarray(action_base, float)
         if not self.sent:  # the start orientation picks the sign only: a first action already closed holds nothing

@@ -61,7 +61,7 @@ class ReplayActor:
 
     def reset(self, obs) -> None:
         self.obs, self.i = obs, 0
-        self.retarget = Retargeter(self.spec, obs.table_z_base, (se3.inv(obs.T_world_base) @ obs.T_world_tcp0)[:3, :3])
+        self.retarget = Retargeter.for_observation(self.spec, obs)
         self.pacer.reset()
         T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
         tips = se3.apply(T_base_cam0, np.stack([self.actions[:, :3], self.actions[:, 3:6]], 1))  # (T, 2, 3)

@@ -3,7 +3,10 @@
 At control step t the policy predicts the chunk for steps t+1 .. t+l. The action executed at step s is the
 weighted mean of every prediction made for s by the chunks still covering it, with weight exp(-m i) where
 i = 0 is the oldest prediction (ACT, m = 0.01); the gripper is closed (+1) when the aggregated value is > 0.
-The executed action enters the history.
+The executed action enters the history. ``steps`` (not in ACT or the paper; 0: the whole chunk) keeps only
+the first ``steps`` actions of each chunk for the mean: a chunk's later actions are the ones furthest
+ahead, whose regression to the mean cuts corners (a stroke's start and end), and a mean over up to ``l``
+of them lags by about half a chunk.
 
 A parallel gripper closes the same way along thumb -> index and index -> thumb, and the labels' choice
 between the two flips with the object's orientation (the person turns the hand the shorter way). So the
@@ -48,14 +51,16 @@ class Policy:
 class TemporalAggregator:
     """Overlapping chunks -> one action per step."""
 
-    def __init__(self, chunk: int, m: float = 0.01, axial: bool = True):
-        self.chunk, self.m, self.axial = chunk, m, axial
+    def __init__(self, chunk: int, m: float = 0.01, axial: bool = True, steps: int = 0):
+        if not 0 <= steps <= chunk:
+            raise ValueError(f"aggregation steps must be within 0..{chunk} (the chunk), got {steps}")
+        self.chunk, self.m, self.axial, self.steps = chunk, m, axial, steps or chunk
         self.preds: dict[int, list[np.ndarray]] = {}  # step -> predictions, oldest first
         self.last_half: np.ndarray | None = None  # (3,) the last executed action's index - thumb
 
     def add(self, step: int, chunk: np.ndarray) -> None:
         """``chunk`` (l, 7) predicted at ``step`` for steps step+1 .. step+l."""
-        for i, a in enumerate(chunk):
+        for i, a in enumerate(chunk[: self.steps]):
             self.preds.setdefault(step + 1 + i, []).append(np.asarray(a, float))
 
     def action(self, step: int) -> np.ndarray:
@@ -80,8 +85,9 @@ class TemporalAggregator:
 class Agent:
     """Runs a policy closed-loop: ``reset`` with the object points and the start pose, then ``step``."""
 
-    def __init__(self, policy: Policy, m: float = 0.01):
-        self.policy, self.m = policy, m
+    def __init__(self, policy: Policy, m: float = 0.01, steps: int = 0):
+        """``steps``: how many actions of each chunk enter the temporal mean (0: all; ``TemporalAggregator``)."""
+        self.policy, self.m, self.steps = policy, m, steps
 
     def reset(self, object_points: np.ndarray, start_action: np.ndarray, gravity: np.ndarray | None = None) -> None:
         """object_points (N, 3), start_action (7,) and gravity (3,) in the camera frame; gravity is needed by a
@@ -98,7 +104,7 @@ class Agent:
             raise ValueError(f"policy orient must be 'camera' or 'gravity', got {orient!r}")
         self.t = 0
         self.history = deque([start] * self.policy.cfg.history, maxlen=self.policy.cfg.history)
-        self.agg = TemporalAggregator(self.policy.cfg.chunk, self.m)
+        self.agg = TemporalAggregator(self.policy.cfg.chunk, self.m, steps=self.steps)
 
     def step(self) -> np.ndarray:
         """The action (7,) to execute next (thumb xyz, index xyz, gripper +-1), camera frame."""

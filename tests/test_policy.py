@@ -71,6 +71,24 @@ def test_temporal_aggregation_matches_a_hand_computed_weighted_mean():
         agg2.action(2)  # consumed
 
 
+def test_aggregating_the_first_steps_of_each_chunk_drops_the_far_predictions():
+    c = [np.zeros((3, 7)) for _ in range(3)]
+    for k, ch in enumerate(c):
+        ch[:, 0] = 10 * k + np.arange(1, 4)  # chunk k predicts 10k + 1, 10k + 2, 10k + 3 for steps k+1 .. k+3
+    full, two, one = (TemporalAggregator(chunk=3, m=0.01, steps=s) for s in (0, 2, 1))
+    for agg in (full, two, one):
+        for k, ch in enumerate(c):
+            agg.add(k, ch)
+    w = np.exp(-0.01 * np.arange(3))
+    assert np.isclose(full.action(3)[0], (w @ [3, 12, 21]) / w.sum())  # step 3: every chunk's prediction
+    assert np.isclose(two.action(3)[0], (w[:2] @ [12, 21]) / w[:2].sum())  # chunk 0's third action left out
+    assert one.action(3)[0] == 21  # the newest chunk's first action alone
+    with pytest.raises(KeyError):
+        one.action(4)  # a one-step mean covers no step past the newest chunk's first
+    with pytest.raises(ValueError, match="within 0..3"):
+        TemporalAggregator(chunk=3, steps=4)
+
+
 def test_axial_aggregation_keeps_the_closing_axis_of_predictions_that_swap_thumb_and_index():
     thumb, index = np.array([0.0, -0.02, 0.1]), np.array([0.0, 0.02, 0.1])
     a = np.concatenate([thumb, index, [1.0]])

@@ -87,7 +87,7 @@ class PolicyActor:
     def __init__(self, policy, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
 
-        self.agent = Agent(policy)
+        self.agent = Agent(policy, steps=(control or ControlParams()).aggregate_steps)
         self._init_common(task, control)
 
     def _init_common(self, task: str, control: ControlParams | None) -> None:
@@ -155,7 +155,7 @@ class VisionActor(PolicyActor):
     def __init__(self, model, task: str, control: ControlParams | None = None):
         from policies.inference import Agent
 
-        self.agent = Agent(_ImageAct(model))
+        self.agent = Agent(_ImageAct(model), steps=(control or ControlParams()).aggregate_steps)
         self._init_common(task, control)
         self.image_size = model.image
 

@@ -145,6 +145,9 @@ class ControlParams:
     # opens, it stays open for the rest of the episode (every task here is one grasp and one release);
     # 0: the policy's gripper as predicted
     release_latch_steps: int = 0
+    # not in the paper: how many actions of each predicted chunk enter the temporal mean
+    # (``policies.inference.TemporalAggregator``); 0: the whole chunk, as ACT and the paper
+    aggregate_steps: int = 0
 
 
 class Pacer:

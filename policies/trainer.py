@@ -22,6 +22,7 @@ from pipeline.hashing import code_fingerprint, hash_parts
 
 from .data import Samples, load_store, object_relative_closing, split_by_source
 from .model import RELEASE, PointPolicy, PolicyConfig
+from .waypoints import resample_by_path
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,9 @@ class TrainConfig:
     # "object": thumb and index labels exchanged where needed so the closing direction has one sign relative
     # to the grasped object (policies.data.object_relative_closing); "label": as the demonstrations are
     closing_sign: str = "object"
+    # not in the paper: > 0 re-spaces every demonstration's actions each this many metres of the tips' path
+    # instead of at the recording's 10 Hz steps (policies.waypoints); 0: the time steps, as the paper
+    waypoint_m: float = 0.0
 
 
 PRESETS = {"default": PolicyConfig(), "release": RELEASE}
@@ -124,6 +128,11 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
         eps, closing = object_relative_closing(eps, store.point_names)
     elif tcfg.closing_sign != "label":
         raise ValueError(f"train closing_sign must be 'object' or 'label', got {tcfg.closing_sign!r}")
+    if tcfg.waypoint_m > 0:
+        eps = [dataclasses.replace(e, actions=resample_by_path(e.actions, tcfg.waypoint_m).astype(np.float32))
+               for e in eps]
+    elif tcfg.waypoint_m < 0:
+        raise ValueError(f"train waypoint_m must be >= 0, got {tcfg.waypoint_m}")
     tr_eps, va_eps = split_by_source(eps, tcfg.val_fraction, tcfg.seed)
     tr = Samples(tr_eps, pcfg.history, pcfg.chunk, pcfg.orient)
     va = Samples(va_eps, pcfg.history, pcfg.chunk, pcfg.orient) if va_eps else None

@@ -315,3 +315,45 @@ def test_object_relative_closing_gives_one_sign_relative_to_the_grasped_object()
     assert len(set(before)) == 2  # the labels had both
     for e0, e1 in zip(out, eps):  # only exchanged, never moved
         assert np.allclose(0.5 * (e0.actions[:, :3] + e0.actions[:, 3:6]), 0.5 * (e1.actions[:, :3] + e1.actions[:, 3:6]))
+
+
+def _line_demo(times: np.ndarray, close_at: float) -> np.ndarray:
+    """Tips 4 cm apart along y, their midpoint at x = 0.3 t (m) for each time t in [0, 1] (any spacing),
+    closed (+1) from ``close_at`` on: (T, 7)."""
+    mid = np.stack([0.3 * times, np.zeros_like(times), np.full_like(times, 0.5)], 1)
+    a = np.concatenate([mid - [0, 0.02, 0], mid + [0, 0.02, 0], np.where(times >= close_at, 1.0, -1.0)[:, None]], 1)
+    return a
+
+
+def test_waypoints_are_one_step_apart_along_the_path_whatever_the_speed():
+    from policies.waypoints import resample_by_path
+
+    even = _line_demo(np.linspace(0, 1, 41), close_at=0.25)
+    warped = _line_demo(np.linspace(0, 1, 61) ** 2, close_at=0.25)  # slow, then fast: the same path (both
+    # have a sample at t = 0.25)
+    r_even, r_warped = (resample_by_path(a, 0.02, smooth_steps=0) for a in (even, warped))
+    assert np.allclose(r_even, r_warped, atol=1e-6)  # the clock is gone
+    x = 0.5 * (r_even[:, 0] + r_even[:, 3])
+    assert x[0] == 0 and np.isclose(x[-1], 0.3)  # the first and the last action kept
+    gaps = np.diff(x)
+    assert np.all(gaps >= 0.02 / 3 - 1e-6) and np.all(gaps <= 0.02 * 4 / 3 + 1e-6)
+    assert np.sum(np.isclose(gaps, 0.02)) >= len(gaps) - 3  # uniform but beside the gripper's change and the end
+    k = int(np.argmax(r_even[:, 6] > 0))  # the gripper changes once, exactly where the demonstration's did
+    assert np.isclose(x[k], 0.075) and np.all(r_even[:k, 6] < 0) and np.all(r_even[k:, 6] > 0)
+    assert np.allclose(r_even[:, 3:6] - r_even[:, 0:3], [0, 0.04, 0])  # the tips stay 4 cm apart
+
+
+def test_closing_in_place_counts_as_travel_and_noise_does_not():
+    from policies.waypoints import path_length, resample_by_path
+
+    a = np.zeros((21, 7))
+    half = np.linspace(0.04, 0.01, 21)  # the tips close from 8 to 2 cm apart, the midpoint still
+    a[:, 1], a[:, 4], a[:, 6] = -half, half, np.where(np.arange(21) >= 15, 1.0, -1.0)
+    assert np.isclose(path_length(a, 0)[-1], 0.03)  # each tip moves 3 cm
+    r = resample_by_path(a, 0.005, smooth_steps=0)
+    assert len(r) >= 6 and np.isclose(r[-1, 4], 0.01) and np.diff(r[:, 6] > 0).sum() == 1
+    rng = np.random.default_rng(0)
+    still = np.tile(a[:1], (60, 1)) + np.concatenate([rng.normal(0, 0.005, (60, 6)), np.zeros((60, 1))], 1)
+    assert path_length(still, 1.0)[-1] < 0.6 * path_length(still, 0)[-1]  # smoothing discounts jitter
+    with pytest.raises(ValueError, match="> 0"):
+        resample_by_path(a, 0.0)

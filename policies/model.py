@@ -44,6 +44,11 @@ class PolicyConfig:
     # gravity-aligned frame heading from the start hand to the objects (policies.frames), so the policy sees
     # the same numbers from any camera pose
     orient: str = "gravity"
+    # not in the paper (pointer head only): the midpoint also gets a linear combination of the object points
+    # about their centroid, as the half-vector does, so an offset from an anchor can be "12 cm behind the
+    # board's near edge, along the board" and turn with the objects; the plain offset is fixed in the
+    # policy's frame and the softmax weights cannot leave the anchors' hull. False: anchors + offset only
+    mid_spread: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -70,7 +75,7 @@ class PointPolicy(nn.Module):
         if cfg.head == "mlp":
             out = cfg.chunk * 7
         elif cfg.head == "pointer":
-            out = cfg.chunk * self._pointer_width(cfg.points)
+            out = cfg.chunk * self._pointer_width(cfg.points, cfg.mid_spread)
         else:
             raise ValueError(f"policy head must be 'mlp' or 'pointer', got {cfg.head!r}")
         self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, out))
@@ -94,10 +99,10 @@ class PointPolicy(nn.Module):
         return out + shift if self.cfg.frame == "hand" else out
 
     @staticmethod
-    def _pointer_width(n_points: int) -> int:
+    def _pointer_width(n_points: int, mid_spread: bool = False) -> int:
         """Per chunk step: midpoint weights (N + 1) and offset (3), half-vector coefficients (N) and offset (3),
-        gripper (1)."""
-        return (n_points + 1) + 3 + n_points + 3 + 1
+        gripper (1); with ``mid_spread`` the midpoint's spread coefficients (N) last."""
+        return (n_points + 1) + 3 + n_points + 3 + 1 + (n_points if mid_spread else 0)
 
     def _pointer(self, z: torch.Tensor, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """z (B, d), points (B, N, 3), history (B, h, 7), all in the model's frame -> chunk (B, l, 7)."""
@@ -105,15 +110,18 @@ class PointPolicy(nn.Module):
         last_mid = 0.5 * (history[:, -1:, 0:3] + history[:, -1:, 3:6])  # (B, 1, 3)
         anchors = torch.cat([points, last_mid], 1)  # (B, N + 1, 3)
         spread = points - points.mean(1, keepdim=True)  # (B, N, 3) about the centroid: translation-free
-        raw = self.head(z).view(B, l, self._pointer_width(N))
+        raw = self.head(z).view(B, l, self._pointer_width(N, self.cfg.mid_spread))
         i = 0
         w_mid, i = raw[..., i:i + N + 1], i + N + 1
         off_mid, i = raw[..., i:i + 3], i + 3
         c_half, i = raw[..., i:i + N], i + N
         off_half, i = raw[..., i:i + 3], i + 3
+        grip, i = raw[..., i:i + 1], i + 1
         mid = torch.einsum("bla,bac->blc", w_mid.softmax(-1), anchors) + off_mid  # (B, l, 3)
+        if self.cfg.mid_spread:
+            mid = mid + torch.einsum("bln,bnc->blc", raw[..., i:i + N], spread)
         half = torch.einsum("bln,bnc->blc", c_half, spread) + off_half  # (B, l, 3): index - mid
-        return torch.cat([mid - half, mid + half, raw[..., i:i + 1]], -1)
+        return torch.cat([mid - half, mid + half, grip], -1)
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """pred, target (B, l, 7) -> (total, its parts)."""

@@ -160,10 +160,11 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch)
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
-@pytest.mark.parametrize("head", ["mlp", "pointer"])
-def test_hand_frame_policy_is_translation_equivariant(head):
+@pytest.mark.parametrize("head,mid_spread", [("mlp", False), ("pointer", False), ("pointer", True)])
+def test_hand_frame_policy_is_translation_equivariant(head, mid_spread):
     torch.manual_seed(0)
-    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand", head=head)).eval()
+    m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand", head=head,
+                                 mid_spread=mid_spread)).eval()
     p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
     d = torch.tensor([0.3, -0.2, 0.5])
     shift = torch.cat([d, d, torch.zeros(1)])
@@ -196,6 +197,27 @@ def test_pointer_head_grasps_at_the_point_it_selects_along_the_axis_it_selects(f
         mid = anchors[:, k]
         assert torch.allclose(out[..., 0:3], (mid - half)[:, None].expand(-1, l, -1), atol=1e-5)
         assert torch.allclose(out[..., 3:6], (mid + half)[:, None].expand(-1, l, -1), atol=1e-5)
+
+
+def test_the_midpoints_spread_term_places_it_off_an_anchor_along_the_objects_own_axes():
+    """mid_spread: with the midpoint on anchor k and its spread coefficient e on point j, the midpoint is
+    anchor k + e (p_j - centroid): an offset that turns with the objects (rotating them rotates it)."""
+    N, l, e = 4, 3, -0.7
+    m = PointPolicy(PolicyConfig(points=N, chunk=l, width=32, layers=1, heads=2, dropout=0.0, frame="camera",
+                                 head="pointer", mid_spread=True)).eval()
+    width = PointPolicy._pointer_width(N, True)
+    assert width == PointPolicy._pointer_width(N) + N
+    p, h = torch.randn(2, N, 3), torch.randn(2, 10, 7)
+    with torch.no_grad():
+        m.head[-1].weight.zero_()
+        bias = torch.zeros(l, width)
+        bias[:, 1] = 60.0  # the midpoint's weights: object point 1
+        bias[:, width - N + 2] = e  # its spread coefficient on point 2
+        m.head[-1].bias.copy_(bias.flatten())
+        out = m(p, h)
+    mid = 0.5 * (out[..., 0:3] + out[..., 3:6])
+    want = p[:, 1] + e * (p[:, 2] - p.mean(1))
+    assert torch.allclose(mid, want[:, None].expand(-1, l, -1), atol=1e-5)
 
 
 def _rigid(seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -87,21 +87,47 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
+    from . import uptodate
     from .hashing import load_fingerprints, save_fingerprints
+
+    layout = Layout.from_env(args.root)
+    spec = load_task(layout, args.task)
+    task_dir = layout.dataset_dir(args.task)
+    memo = layout.cache / "fingerprints.json"  # code fingerprints, valid while the files' texts are unchanged
+    load_fingerprints(memo)  # before the first fingerprint: the up-to-date check's, the recorder's, the stages'
+    record = args.record and spec.simulated and not args.recordings and not args.dry_run
+    checked = not (args.dry_run or args.force or args.only or args.full)
+
+    def sig() -> str | None:
+        rec_dir = Path(args.recordings) if args.recordings else layout.recordings(args.task)
+        try:
+            return uptodate.signature(task_dir, args.dag or spec.dag, rec_dir, spec.param_sets() + list(args.sets),
+                                      args.episodes, args.store, record, args.task)
+        except (ImportError, OSError):  # the full run below says what is missing
+            return None
+
+    s0 = sig() if checked else None
+    if s0 is not None:
+        hit = uptodate.check(task_dir, s0)
+        if hit is not None:
+            _save_memo(save_fingerprints, memo)
+            print(f"up to date: nothing the run reads has changed since the run of {hit['run_started_utc']} "
+                  f"(`--full` plans every key again); store: {hit['store']}")
+            report = Path(hit["report"]) if hit.get("report") else None
+            if report is not None and report.exists():
+                print()
+                print(report.read_text().rstrip())
+            return 0
     from .runner import Runner
 
-    layout, spec, cfg = _config(args, dry_run=args.dry_run)
-    memo = layout.cache / "fingerprints.json"  # code fingerprints, valid while the files' texts are unchanged
-    load_fingerprints(memo)  # before the first fingerprint: the recorder's keys, then the runner's stages
-    if args.record and spec.simulated and not args.recordings and not args.dry_run:
+    _, _, cfg = _config(args, dry_run=args.dry_run)
+    if record:
         from .commands import recorder
 
         recorder("simulated")(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
+    signature = sig() if checked or args.force else None  # what this run reads (after any recording)
     m = Runner(cfg).run()
-    try:
-        save_fingerprints(memo)
-    except OSError:
-        pass  # a memo only: the next run walks the imports again
+    _save_memo(save_fingerprints, memo)
     if args.dry_run:
         for n, s in m["stages"].items():
             plan = s["plan"]
@@ -121,10 +147,21 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         print()
         print(report.read_text().rstrip())
         print(f"\nreport: {report.parent} (summary.md, figures); store: {m['published']['path']}")
+    if m["failed"] or not m.get("published"):
+        uptodate.forget(task_dir)
+    elif signature is not None and not args.only:
+        uptodate.save(task_dir, signature, Path(m["published"]["path"]), report, m.get("started_utc", ""))
     if m["failed"]:
         print(f"{len(m['failed'])} (stage, episode) failed; details in {cfg.dataset_dir}/runs/", file=sys.stderr)
         return 1
     return 0
+
+
+def _save_memo(save, memo: Path) -> None:
+    try:
+        save(memo)
+    except OSError:
+        pass  # a memo only: the next run walks the imports again
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -190,6 +227,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
                    help="a LocalCluster worker's memory limit, e.g. 2GB (default: the machine's memory / workers); "
                         "a worker past it is killed, its task retried, then reported failed")
     p.add_argument("--dry-run", action="store_true", help="say what would be computed and why")
+    p.add_argument("--full", action="store_true",
+                   help="plan every key even when nothing the run reads changed since the last clean run "
+                        "(pipeline.uptodate)")
     p.add_argument("--no-record", dest="record", action="store_false", help="never record simulated demos on demand")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_dataset)

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from .store import swap_in
 
 CODEBASE_VERSION = "v3.0"
 NOMINAL_FPS = 10
@@ -214,6 +213,8 @@ def write_lerobot(store_path: Path, out: Path, description: str | None = None, r
         }
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=2))
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats))
+        from .store import swap_in  # Zarr: imported only where a store is written (a CLI start stays light)
+
         swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -271,6 +272,8 @@ def write_zarr(store_path: Path, out: Path) -> None:
     tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex}"
     try:
         shutil.copytree(store_path, tmp)
+        from .store import swap_in
+
         swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

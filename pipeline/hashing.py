@@ -86,13 +86,28 @@ def _read_source(path: Path) -> str:
 
 
 def _module_file(name: str) -> Path | None:
+    """The source file of module ``name`` (None: not a module with Python source, e.g. a name imported from
+    a module). A submodule is found in its package's folders without importing it or its parents
+    (``importlib.util.find_spec`` of a submodule imports the parents, which for a project package can mean
+    SciPy and MuJoCo)."""
+    top, _, rest = name.partition(".")
     try:
-        spec = importlib.util.find_spec(name)
+        spec = importlib.util.find_spec(top)
     except (ImportError, ValueError):
         return None
-    if spec is None or spec.origin in (None, "built-in", "frozen") or not spec.origin.endswith(".py"):
+    if spec is None:
         return None
-    return Path(spec.origin)
+    if not rest:
+        return Path(spec.origin) if spec.origin and spec.origin.endswith(".py") else None
+    dirs = [Path(d) for d in (spec.submodule_search_locations or ())]
+    *pkgs, leaf = rest.split(".")
+    for part in pkgs:
+        dirs = [d / part for d in dirs if (d / part).is_dir()]  # a part that is a module: leaf is a name in it
+    for d in dirs:
+        for cand in (d / leaf / "__init__.py", d / f"{leaf}.py"):
+            if cand.is_file():
+                return cand
+    return None
 
 
 def _imports_of(module: str, path: Path, followed: frozenset[str]) -> list[str]:

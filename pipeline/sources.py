@@ -101,14 +101,14 @@ def recordings_signature(recordings: str) -> str:
             continue
         real = d.resolve()
         files = []
-        for dirpath, _, names in os.walk(real):
+        for dirpath, _, names in os.walk(real):  # plain strings: a no-op run stats every recording's files
+            rel = os.path.relpath(dirpath, real)
             for n in names:
-                f = Path(dirpath) / n
                 try:
-                    st = f.stat()
+                    st = os.stat(os.path.join(dirpath, n))
                 except OSError:
                     continue
-                files.append((str(f.relative_to(real)), st.st_size, st.st_mtime_ns))
+                files.append((n if rel == "." else os.path.join(rel, n), st.st_size, st.st_mtime_ns))
         parts.append((d.name, str(real), sorted(files)))
     return hash_parts("recordings", str(root.resolve()), parts)
 

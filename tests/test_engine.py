@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -28,11 +29,48 @@ def test_rerun_with_nothing_changed_computes_nothing(tmp_path):
     rc, m1 = run(tmp_path)
     assert rc == 0
     assert counts(m1) == {n: (5, 0) for n in STAGES}
-    rc, m2 = run(tmp_path)
+    rc, m2 = run(tmp_path, "--full")  # plans every key (without it the up-to-date check stops first)
     assert rc == 0
     assert counts(m2) == {n: (0, 5) for n in STAGES}
     assert m2["published"]["written"] is False
     assert m2["executor"].endswith("(not started)")  # no cluster, no task for a no-op rerun
+
+
+def test_a_rerun_with_nothing_changed_stops_at_its_signature_and_any_change_plans_again(tmp_path, capsys):
+    make_project(tmp_path, 3)
+    runs_dir = tmp_path / "datasets/toy/runs"
+    n_manifests = lambda: len(list(runs_dir.glob("*.json")))  # noqa: E731
+    assert run(tmp_path)[0] == 0 and n_manifests() == 1
+    capsys.readouterr()
+    assert run(tmp_path)[0] == 0
+    assert "up to date" in capsys.readouterr().out and n_manifests() == 1  # nothing planned, nothing written
+    rec = tmp_path / "recordings/toy"
+    spec = tmp_path / "datasets/toy/task.toml"
+    changes = {
+        "a recording's content": lambda: np.save(rec / "ep001/signal.npy", np.zeros(40)),
+        "a new recording": lambda: (rec / "ep003").mkdir() or np.save(rec / "ep003/signal.npy", np.ones(40)),
+        "the task spec's parameters": lambda: spec.write_text(spec.read_text() + '[params]\n"scale.factor" = 3.0\n'),
+        "the published store": lambda: shutil.rmtree(tmp_path / "datasets/toy/dataset.zarr"),
+    }
+    for what, change in changes.items():
+        change()
+        before = n_manifests()
+        assert run(tmp_path)[0] == 0
+        assert n_manifests() == before + 1, what  # a planned run
+        assert "up to date" not in capsys.readouterr().out, what
+        assert run(tmp_path)[0] == 0 and "up to date" in capsys.readouterr().out, what
+    for args in (["--set", "smooth.window=5"], ["--episodes", "2"], ["--full"]):  # other arguments: planned
+        before = n_manifests()
+        run(tmp_path, *args)
+        assert n_manifests() == before + 1 and "up to date" not in capsys.readouterr().out, args
+    run(tmp_path)
+    (rec / "ep002/BROKEN").touch()  # a failing run leaves no record: the next one plans again, however alike
+    assert run(tmp_path)[0] == 1
+    assert not (tmp_path / "datasets/toy/.uptodate.json").exists()
+    (rec / "ep002/BROKEN").unlink()
+    assert run(tmp_path)[0] == 0 and "up to date" not in capsys.readouterr().out
+    m = newest(tmp_path)  # planned: ep002's work from before the marker is found in the cache
+    assert not m["failed"] and "ep002" in m["stages"]["load"]["cached"]
 
 
 def test_parameter_change_recomputes_exactly_the_stage_and_downstream_and_reverting_reuses(tmp_path):
@@ -444,3 +482,20 @@ def test_store_content_key_follows_the_data_not_where_it_came_from(tmp_path):
     z2 = z.copy()
     z2[1, 1] += 1e-3
     assert key("c.zarr", z2, "folder-a", {"smooth": "fp1"}) != k
+
+
+def test_fingerprinting_finds_each_module_where_the_import_system_would_without_importing_it():
+    import importlib.util
+
+    from pipeline.hashing import _module_file
+
+    names = ["pipeline.cli", "stages.dag", "sim_eval.tasks", "sim_eval.tasks.broom", "sim_eval.recorder.record",
+             "policies.model", "geometry.se3"]
+    code = ("import sys, json; from pipeline.hashing import _module_file, code_fingerprint; "
+            f"files = [str(_module_file(n)) for n in {names!r}]; code_fingerprint('sim_eval.tasks.broom'); "
+            "print(json.dumps([files, sorted(m for m in sys.modules if m.startswith(('sim_eval', 'scipy', 'mujoco')))]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=Path(__file__).resolve().parents[1])
+    files, imported = json.loads(out.stdout)
+    assert imported == []  # not the task package (whose base imports SciPy), not MuJoCo
+    assert files == [str(Path(importlib.util.find_spec(n).origin)) for n in names]
+    assert _module_file("pipeline.no_such_module") is None

@@ -26,16 +26,22 @@ def _cli(root: Path, *args: str) -> float:
 def run(out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     res = {}
-    # 1. no-op rerun of 100 episodes (whole CLI process: interpreter start, imports, planning)
+    # 1. no-op rerun of 100 episodes (whole CLI process: interpreter start, imports, planning), the
+    # up-to-date check against planning every key (--full), alternating
     root = make_project(out / "noop", 100)
     first = _cli(root, "--scheduler", "sync")
-    reruns = [_cli(root) for _ in range(3)]
+    planned, checked = [], []
+    for _ in range(3):
+        planned.append(_cli(root, "--full"))
+        checked.append(_cli(root))
     m = newest(root)
     assert all(len(s["computed"]) == 0 for s in m["stages"].values())
     res["noop_100_first_s"] = round(first, 2)
-    res["noop_100_rerun_s"] = round(min(reruns), 2)
-    print(f"first build of 100 toy episodes (sync): {first:.2f} s; no-op rerun: {min(reruns):.2f} s "
-          f"(best of 3, target < 3 s)")
+    res["noop_100_rerun_s"] = round(min(checked), 2)
+    res["noop_100_planned_s"] = round(min(planned), 2)
+    print(f"first build of 100 toy episodes (sync): {first:.2f} s; no-op rerun: {min(checked):.2f} s "
+          f"(best of 3, target <= 1 s), planning every key (--full) {min(planned):.2f} s: "
+          f"{min(checked) / min(planned):.2f}x")
     # 2. CPU-bound stage, 20 episodes: 2 LocalCluster workers against sync (cluster start-up included)
     work = ["--set", "scale.work=1000000"]
     sync_root, local_root = make_project(out / "sync", 20), make_project(out / "local", 20)

@@ -47,8 +47,9 @@ class PolicyConfig:
     # not in the paper (pointer head only): the midpoint also gets a linear combination of the object points
     # about their centroid, as the half-vector does, so an offset from an anchor can be "12 cm behind the
     # board's near edge, along the board" and turn with the objects; the plain offset is fixed in the
-    # policy's frame and the softmax weights cannot leave the anchors' hull. False: anchors + offset only
-    mid_spread: bool = False
+    # policy's frame and the softmax weights cannot leave the anchors' hull. Chosen on `dev` (broom 5/15 ->
+    # 13/15, book 6/15 -> 8/15, docs/benchmarks.md 2026-12-18 (d)). False: anchors + offset only
+    mid_spread: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)

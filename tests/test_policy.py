@@ -180,7 +180,7 @@ def test_pointer_head_grasps_at_the_point_it_selects_along_the_axis_it_selects(f
     index are exactly anchor k -/+ c (p_j - centroid)."""
     N, l, c = 4, 3, 0.3
     m = PointPolicy(PolicyConfig(points=N, chunk=l, width=32, layers=1, heads=2, dropout=0.0, frame=frame,
-                                 head="pointer")).eval()
+                                 head="pointer", mid_spread=False)).eval()
     p, h = torch.randn(2, N, 3), torch.randn(2, 10, 7)
     anchors = torch.cat([p, 0.5 * (h[:, -1:, 0:3] + h[:, -1:, 3:6])], 1)  # (B, N + 1, 3)
     last = m.head[-1]

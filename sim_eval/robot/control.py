@@ -142,9 +142,10 @@ class ControlParams:
     advance_tol_m: float = 0.008
     max_wait_steps: int = 10
     # not in the paper: once the policy's gripper has been closed for this many consecutive actions and then
-    # opens, it stays open for the rest of the episode (every task here is one grasp and one release);
-    # 0: the policy's gripper as predicted
-    release_latch_steps: int = 0
+    # opens, it stays open for the rest of the episode (every task here is one grasp and one release); 10
+    # (1 s at 10 Hz) was set before measuring and the option chosen on `dev` (broom 2/15 -> 5/15, book 4/15
+    # -> 6/15, docs/benchmarks.md 2026-12-18 (c)); 0: the policy's gripper as predicted (the paper)
+    release_latch_steps: int = 10
     # not in the paper: how many actions of each predicted chunk enter the temporal mean
     # (``policies.inference.TemporalAggregator``); 0: the whole chunk, as ACT and the paper
     aggregate_steps: int = 0

@@ -101,7 +101,7 @@ def test_dry_run_says_what_and_why_without_computing(tmp_path, capsys):
     assert "smooth: 3 to compute" in out and "upstream changed: scale" in out
     assert "load: 0 to compute, 3 cached" in out
     assert len(list((tmp_path / "datasets/toy/runs").glob("*.json"))) == n_manifests  # nothing was run
-    assert counts(run(tmp_path)[1])["scale"] == (0, 3)  # the dry run computed nothing
+    assert counts(run(tmp_path, "--full")[1])["scale"] == (0, 3)  # the dry run computed nothing
 
 
 def test_editing_a_stage_recomputes_it_and_its_downstream(tmp_path):
@@ -184,7 +184,7 @@ def test_discovery_is_reused_until_the_recordings_change(tmp_path):
     make_project(tmp_path, 3)
     run(tmp_path)
     assert (tmp_path / "cache" / "discover.json").exists()
-    rc, m = run(tmp_path)
+    rc, m = run(tmp_path, "--full")  # planned (a plain rerun would stop at the up-to-date check)
     assert counts(m) == {n: (0, 3) for n in STAGES}
     np.save(tmp_path / "recordings/toy/ep001/signal.npy", np.cos(np.arange(40) * 0.3))  # new content
     d = tmp_path / "recordings/toy/ep003"
@@ -298,7 +298,7 @@ def test_partial_and_corrupt_entries_are_never_read(tmp_path):
         np.testing.assert_array_equal(out[e]["z"], ref[e]["z"])
     # an entry without its commit record does not count as cached
     (store.path("scale", m["stages"]["scale"]["keys"]["ep002"]) / "commit.json").unlink()
-    rc, m = run(tmp_path)
+    rc, m = run(tmp_path, "--full")  # the store is whole, so only a planned run looks into the cache
     assert m["stages"]["scale"]["computed"] == ["ep002"]
     assert m["stages"]["smooth"]["computed"] == []  # same result, same keys downstream
 
@@ -320,7 +320,7 @@ def test_cache_gc_keeps_what_the_latest_run_uses(tmp_path, capsys):
     assert cli_main(["cache", "gc", "--root", str(tmp_path)]) == 0
     left = CacheStore(tmp_path / "cache").entries()
     assert len(left) < n_before
-    assert counts(run(tmp_path)[1]) == {n: (0, 3) for n in STAGES}  # nothing the latest run used was removed
+    assert counts(run(tmp_path, "--full")[1]) == {n: (0, 3) for n in STAGES}  # nothing the latest run used was removed
     assert "removed" in capsys.readouterr().out
 
 
@@ -420,7 +420,7 @@ def test_two_runs_on_one_cache_at_once_end_with_one_whole_store(tmp_path):
         for name in e.names():
             e[name]  # every array read against its digest
     assert not list((tmp_path / "cache").glob("*/.tmp/*.zarr"))  # no temporary entry left behind
-    rc, m = run(tmp_path)
+    rc, m = run(tmp_path, "--full")
     assert rc == 0 and all(c == 0 for c, _ in counts(m).values()) and m["published"]["written"] is False
     assert len(store_arrays(tmp_path)) == m["published"]["episodes"]
 

@@ -125,7 +125,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         from .commands import recorder
 
         recorder("simulated")(layout, args.task, args.episodes, scheduler=args.scheduler, workers=args.workers)
-    signature = sig() if checked or args.force else None  # what this run reads (after any recording)
+    signature = None if args.dry_run or args.only else sig()  # what this run reads (after any recording)
     m = Runner(cfg).run()
     _save_memo(save_fingerprints, memo)
     if args.dry_run:
@@ -149,7 +149,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         print(f"\nreport: {report.parent} (summary.md, figures); store: {m['published']['path']}")
     if m["failed"] or not m.get("published"):
         uptodate.forget(task_dir)
-    elif signature is not None and not args.only:
+    elif signature is not None:
         uptodate.save(task_dir, signature, Path(m["published"]["path"]), report, m.get("started_utc", ""))
     if m["failed"]:
         print(f"{len(m['failed'])} (stage, episode) failed; details in {cfg.dataset_dir}/runs/", file=sys.stderr)

@@ -12,7 +12,8 @@ The signature covers, cheaply (file stats and digests of small files, no recordi
   keys take it) and the engine's own files (``pipeline/*.py``, which stage fingerprints leave out);
 - the recordings folder's ``recordings_signature`` (each file's path, size and modification time: a
   touched file counts as changed, which is the safe side) and, where recordings are made on demand, the
-  recorder's and the task modules' fingerprints (the recorder re-records when its key changes);
+  fingerprints a recording's key takes (the simulator's and every module that could define the task: the
+  recorder re-records when that key changes);
 - the published store itself (its folder's and top-level files' stats: a republished, deleted or
   replaced store is a change).
 
@@ -70,13 +71,26 @@ def signature(task_dir: Path, dag_ref: str, recordings: Path, sets: list[str], e
     parts: list[Any] = ["dataset-uptodate", task, dag_ref, code_fingerprint(dag_ref.partition(":")[0]),
                         _engine_files(), _spec_files(task_dir), list(sets), episodes, store_name,
                         str(recordings.resolve()), recordings_signature(str(recordings))]
-    if record_on_demand:
-        parts += [code_fingerprint("sim_eval.recorder.record"), code_fingerprint("sim_eval.tasks"),
-                  os.environ.get("EGOZERO_TASK_MODULES", "")]
-        tasks_dir = Path(__file__).resolve().parents[1] / "sim_eval" / "tasks"
-        parts += [(p.stem, code_fingerprint(f"sim_eval.tasks.{p.stem}")) for p in sorted(tasks_dir.glob("*.py"))
-                  if p.stem != "__init__"]
+    if record_on_demand:  # a recording's key: the simulator's fingerprint and its task module's
+        parts += [code_fingerprint("sim_eval.recorder.record")]
+        parts += [(m, code_fingerprint(m)) for m in _task_module_candidates(task)]
     return hash_parts(*parts)
+
+
+def _task_module_candidates(task: str) -> list[str]:
+    """Every module ``sim_eval.tasks.task_module`` could name for ``task``, found without importing the
+    registry (whose ``base`` imports SciPy): its own module, the ``egozero.tasks`` entry points, the modules in
+    ``$EGOZERO_TASK_MODULES``. A superset: a change to any of them counts."""
+    from importlib.metadata import entry_points
+
+    from .hashing import _module_file
+
+    own = f"sim_eval.tasks.{task}"
+    out = [own] if task.isidentifier() and _module_file(own) is not None else []
+    out += sorted(ep.value for ep in entry_points(group="egozero.tasks"))
+    env = (s.strip() for s in os.environ.get("EGOZERO_TASK_MODULES", "").split(","))
+    out += [item.partition("=")[2] or item for item in env if item]
+    return out
 
 
 def check(task_dir: Path, sig: str) -> dict | None:

@@ -63,7 +63,7 @@ def test_a_rerun_with_nothing_changed_stops_at_its_signature_and_any_change_plan
         before = n_manifests()
         run(tmp_path, *args)
         assert n_manifests() == before + 1 and "up to date" not in capsys.readouterr().out, args
-    run(tmp_path)
+    assert run(tmp_path)[0] == 0 and "up to date" in capsys.readouterr().out  # a clean --full run left its record
     (rec / "ep002/BROKEN").touch()  # a failing run leaves no record: the next one plans again, however alike
     assert run(tmp_path)[0] == 1
     assert not (tmp_path / "datasets/toy/.uptodate.json").exists()

@@ -218,6 +218,13 @@ def test_the_midpoints_spread_term_places_it_off_an_anchor_along_the_objects_own
     mid = 0.5 * (out[..., 0:3] + out[..., 3:6])
     want = p[:, 1] + e * (p[:, 2] - p.mean(1))
     assert torch.allclose(mid, want[:, None].expand(-1, l, -1), atol=1e-5)
+    from scipy.spatial.transform import Rotation
+
+    R = torch.as_tensor(Rotation.from_euler("z", 40, degrees=True).as_matrix(), dtype=torch.float32)
+    with torch.no_grad():
+        turned = m(p @ R.T, h)  # the objects turned about the origin, where anchor 1 - e * spread still is
+    mid_t = 0.5 * (turned[..., 0:3] + turned[..., 3:6])
+    assert torch.allclose(mid_t, (want @ R.T)[:, None].expand(-1, l, -1), atol=1e-5)  # the offset turned too
 
 
 def _rigid(seed: int) -> tuple[np.ndarray, np.ndarray]:

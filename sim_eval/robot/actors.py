@@ -85,15 +85,16 @@ class PolicyActor:
     uses_points = True  # refused (the arm stays still) where perception failed
 
     def __init__(self, policy, task: str, control: ControlParams | None = None):
+        self._init_common(policy, task, control)
+
+    def _init_common(self, policy, task: str, control: ControlParams | None) -> None:
+        """``policy``: what ``policies.inference.Agent`` runs (its ``act`` and ``cfg``)."""
         from policies.inference import Agent
 
-        self.agent = Agent(policy, steps=(control or ControlParams()).aggregate_steps)
-        self._init_common(task, control)
-
-    def _init_common(self, task: str, control: ControlParams | None) -> None:
         self.spec = get_task(task).grasp
         self.steps = get_task(task).horizon_steps
         c = control or ControlParams()
+        self.agent = Agent(policy, steps=c.aggregate_steps)
         self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
         self.latch_steps = c.release_latch_steps
 
@@ -153,10 +154,7 @@ class VisionActor(PolicyActor):
     uses_points = False  # the image alone
 
     def __init__(self, model, task: str, control: ControlParams | None = None):
-        from policies.inference import Agent
-
-        self.agent = Agent(_ImageAct(model), steps=(control or ControlParams()).aggregate_steps)
-        self._init_common(task, control)
+        self._init_common(_ImageAct(model), task, control)
         self.image_size = model.image
 
     def reset(self, obs: Observation) -> None:

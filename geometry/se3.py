@@ -61,13 +61,14 @@ def interpolate_pairs(T0: np.ndarray, T1: np.ndarray, w: np.ndarray) -> np.ndarr
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
-    """T_world_cam of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
+    """T_world_cam (..., 4, 4) of an OpenCV camera (x right, y down, z forward) at ``eye`` (..., 3) looking at
+    ``target`` (..., 3)."""
     z = np.asarray(target, float) - np.asarray(eye, float)
-    z /= np.linalg.norm(z)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
     x = np.cross(z, up)
-    x /= np.linalg.norm(x)
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
     y = np.cross(z, x)
-    return make_T(np.stack([x, y, z], -1), eye)
+    return make_T(np.stack([x, y, z], -1), np.broadcast_to(eye, z.shape))
 
 
 def rot_angle_deg(R: np.ndarray) -> np.ndarray:

@@ -52,6 +52,7 @@ class DaskExecutor:
     """A ``distributed.Client`` on a LocalCluster (``address=None``) or on ``address``."""
 
     def __init__(self, address: str | None, workers: int | None):
+        import dask
         from distributed import Client, LocalCluster
 
         self.cluster = None
@@ -60,10 +61,14 @@ class DaskExecutor:
             for k, v in WORKER_ENV.items():
                 os.environ.setdefault(k, v)
             memory = os.environ.get(MEMORY_ENV) or "auto"  # "auto": the machine's memory / workers
-            self.cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=memory,
-                env={**WORKER_ENV, VERBOSE_ENV: "1" if verbose() else "0"}, silence_logs=20 if verbose() else 40,
-            )
+            # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers; any such setting also turns off
+            # glibc's adaptive mmap threshold, so every frame-sized array is mmap'ed, faulted in and unmapped
+            # again: a recording then costs 35-50 % more CPU (docs/benchmarks.md). Unset here, for our cluster.
+            with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+                self.cluster = LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=memory,
+                    env={**WORKER_ENV, VERBOSE_ENV: "1" if verbose() else "0"}, silence_logs=20 if verbose() else 40,
+                )
             self.client = Client(self.cluster)
             self.name = f"local({n} workers)"
         else:

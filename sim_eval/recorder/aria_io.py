@@ -108,7 +108,7 @@ class FrameWriter:
         self.stamps: list[int] = []
 
     def write(self, rgb: np.ndarray, capture_ns: int) -> None:
-        self.vw.write(np.ascontiguousarray(rgb[..., ::-1]))
+        self.vw.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         self.stamps.append(int(capture_ns))
 
     def close(self) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from geometry.se3 import look_at, make_T
 
@@ -86,15 +85,22 @@ class Demonstrator:
         i, s = self._seg(t)
         k = self.keyframes[i]
         prev = self.keyframes[i - 1] if i > 0 else self.rest
-        if isinstance(k.pos, str):
-            p = self._pos(k, t)
-        else:
-            p0 = self._pos(prev, self.times[i]) if i > 0 else np.asarray(self.rest.pos)
-            p = p0 + s * (np.asarray(k.pos) - p0)
         yaw = prev.yaw + s * (k.yaw - prev.yaw)
         pitch = prev.pitch + s * (k.pitch - prev.pitch)
         closure = prev.closure + s * (k.closure - prev.closure)
-        return make_T(palm_rotation(yaw, pitch), p), float(closure)
+        return make_T(palm_rotation(yaw, pitch), self._point(i, s, t)), float(closure)
+
+    def pinch_point(self, t: float) -> np.ndarray:
+        """The pinch point (3,), world, at time t: ``pinch_pose``'s translation, without the orientation."""
+        i, s = self._seg(t)
+        return self._point(i, s, t)
+
+    def _point(self, i: int, s: float, t: float) -> np.ndarray:
+        k = self.keyframes[i]
+        if isinstance(k.pos, str):
+            return self._pos(k, t)
+        p0 = self._pos(self.keyframes[i - 1], self.times[i]) if i > 0 else np.asarray(self.rest.pos)
+        return p0 + s * (np.asarray(k.pos) - p0)
 
     def state(self, t: float) -> HandState:
         T_pinch, closure = self.pinch_pose(t)
@@ -169,14 +175,23 @@ class Head:
         self.roll = rng.normal(0, 0.05)
 
     def T_world_cam(self, t: float) -> np.ndarray:
-        s = float(min_jerk(np.array(t / self.t_move)))
-        sway = sum(self.sway_a[i] * np.sin(2 * np.pi * self.sway_f[i] * t + self.sway_ph[i]) for i in range(2))
+        """T_world_cam (4, 4) at t seconds from the demonstration's start."""
+        return self.T_world_cams(np.array([t], float))[0]
+
+    def T_world_cams(self, t: np.ndarray) -> np.ndarray:
+        """T_world_cam (N, 4, 4) at the times ``t`` (N,), seconds from the demonstration's start."""
+        t = np.asarray(t, float)
+        s = min_jerk(t / self.t_move)[:, None]
+        sway = sum(self.sway_a[i] * np.sin(2 * np.pi * self.sway_f[i] * t[:, None] + self.sway_ph[i]) for i in range(2))
         eye = self.eye0 + s * self.move + sway
-        hand = self.demo.pinch_pose(t)[0][:3, 3]
+        hand = np.stack([self.demo.pinch_point(float(x)) for x in t])
         target = self.centre + self.look_gain * (hand - self.centre) + 0.5 * sway
         T = look_at(eye, target)
-        roll = Rotation.from_euler("z", self.roll + 0.02 * np.sin(0.7 * t)).as_matrix()
-        T[:3, :3] = T[:3, :3] @ roll
+        roll = self.roll + 0.02 * np.sin(0.7 * t)
+        c, sn = np.cos(roll), np.sin(roll)
+        R_roll = np.zeros((len(t), 3, 3))
+        R_roll[:, 0, 0], R_roll[:, 0, 1], R_roll[:, 1, 0], R_roll[:, 1, 1], R_roll[:, 2, 2] = c, -sn, sn, c, 1.0
+        T[:, :3, :3] = T[:, :3, :3] @ R_roll
         return T
 
 

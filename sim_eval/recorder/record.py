@@ -27,11 +27,12 @@ from geometry.se3 import apply, inv, make_T
 from pipeline.hashing import code_fingerprint, hash_parts
 from sim_eval.tasks import get_task, task_module
 from sim_eval.tasks.base import Layout, Task, WorldState
+from sim_eval.world.renderer import offscreen_renderer
 
 from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
 from .demo import Demonstrator, Head
 from .mono_depth import MonoSidecarParams, place_tags, sidecar_frames, write_sidecar
-from .scene import bone_poses, build_record_xml, sample_scene
+from .scene import TAG_GROUP, bone_poses, build_record_xml, sample_scene
 from .sensors import hand_model_output, mps_hand_tracking, slam_trajectory, visible
 
 # A fixed simulated device: the RGB camera relative to the left SLAM camera (device frame).
@@ -45,6 +46,9 @@ class RecordParams:
     width: int = 512  # square RGB image; Aria's full resolution is 1408
     fps: float = 15.0
     render_half_fov_deg: float = 56.0  # pinhole rendered then remapped to the fisheye; beyond it: black
+    # the pinhole render's multisamples (MuJoCo's default is 4): after the remap onto the smaller fisheye image
+    # 4 and 0 differ by 0.08 grey levels on average, and 0 renders in about half the CPU time (docs/benchmarks.md)
+    render_samples: int = 0
     slam_hz: float = 200.0
     hand_hz: float = 30.0
     calib_hz: float = 1.0
@@ -97,6 +101,12 @@ class FisheyeRemap:
         return self.cv2.remap(img, self.mx, self.my, self.cv2.INTER_LINEAR, borderMode=self.cv2.BORDER_CONSTANT)
 
 
+@lru_cache(maxsize=4)
+def fisheye_remap(width: int, half_fov_deg: float) -> FisheyeRemap:
+    """The remap of the simulated RGB camera at ``width`` (``rgb_camera``), built once per process."""
+    return FisheyeRemap(rgb_camera(RecordParams(width=width)), half_fov_deg)
+
+
 class _Mocap:
     """A model's mocap bodies by name, looked up once; ``set`` places one from a (4, 4) pose."""
 
@@ -112,8 +122,7 @@ class _Mocap:
     def set(self, name: str, T: np.ndarray) -> None:
         mid = self.mid[name]
         self.data.mocap_pos[mid] = T[:3, 3]
-        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
-        self.data.mocap_quat[mid] = [w, x, y, z]
+        self.mujoco.mju_mat2Quat(self.data.mocap_quat[mid], np.ascontiguousarray(T[:3, :3]).reshape(9))
 
 
 def _hidden_hand(kp: np.ndarray) -> np.ndarray:
@@ -139,7 +148,7 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     task = get_task(task_name)
     rng = np.random.default_rng(seed)
     cam = rgb_camera(params)
-    remap = FisheyeRemap(cam, params.render_half_fov_deg)
+    remap = fisheye_remap(params.width, params.render_half_fov_deg)
     gap = 2.0  # hand out of view between demonstrations
     demos, t = [], 0.0
     for _ in range(params.demos_per_recording):
@@ -147,10 +156,6 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
         t = demos[-1].t1 + gap
     total = demos[-1].t1
     scene = sample_scene(rng)
-    models = []
-    for d in demos:  # one model per demonstration: the table height and layout change between them
-        xml, assets, _ = build_record_xml(task, d.layout, scene, remap.size, remap.fovy, d.demo.shape.scale)
-        models.append(mujoco.MjModel.from_xml_string(xml, assets=assets))
 
     def which(t: float) -> int:
         for i, d in enumerate(demos):
@@ -158,10 +163,16 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
                 return i
         return len(demos) - 1
 
-    def head_T(t: float) -> np.ndarray:
-        i = which(t)
-        d = demos[i]
-        return d.head.T_world_cam(float(np.clip(t - d.t0, 0.0, d.demo.duration)))
+    def head_Ts(ts: np.ndarray) -> np.ndarray:
+        """The true RGB camera poses T_world_cam (N, 4, 4) at the recording times ``ts`` (N,)."""
+        ts = np.asarray(ts, float)
+        idx = np.array([which(t) for t in ts])
+        out = np.empty((len(ts), 4, 4))
+        for i, d in enumerate(demos):
+            sel = idx == i
+            if sel.any():
+                out[sel] = d.head.T_world_cams(np.clip(ts[sel] - d.t0, 0.0, d.demo.duration))
+        return out
 
     def hand_state(t: float):
         i = which(t)
@@ -176,7 +187,7 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     offset = params.time_offset_ms * 1e-3
     # ---------------------------------------------------------------- SLAM trajectory (noisy)
     t_slam = np.arange(0.0, total + 1e-9, 1.0 / params.slam_hz)
-    T_wd_true, T_wd = slam_trajectory(rng, np.stack([head_T(t) for t in t_slam]), T_DEVICE_RGB, params)
+    T_wd_true, T_wd = slam_trajectory(rng, head_Ts(t_slam), T_DEVICE_RGB, params)
     t_slam_us = np.round((t_dev0 + t_slam) * 1e6).astype(np.int64)
     out.mkdir(parents=True)
     write_trajectory(out / "mps/slam/closed_loop_trajectory.csv", t_slam_us, T_wd, utc_offset_ns)
@@ -186,17 +197,33 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     # ---------------------------------------------------------------- MPS hand tracking (noisy)
     t_hand = np.arange(0.0, total + 1e-9, 1.0 / params.hand_hz)
     write_hand_tracking(out / "mps/hand_tracking/hand_tracking_results.csv", np.round((t_dev0 + t_hand) * 1e6).astype(np.int64),
-                        *mps_hand_tracking(rng, t_hand, hand_state, head_T, cam, T_DEVICE_RGB, len(demos), params))
+                        *mps_hand_tracking(rng, t_hand, hand_state, head_Ts(t_hand), cam, T_DEVICE_RGB, len(demos), params))
     # ---------------------------------------------------------------- RGB frames, then the hand model, ground truth
     n_frames = int(np.floor(total * params.fps)) + 1
     t_frames = np.arange(n_frames) / params.fps  # true exposure times (recording clock)
     writer = FrameWriter(out / "rgb", cam.width, cam.height, params.fps, params.jpeg_quality)
     mono = MonoSidecarParams()
     depth_frames = frozenset(sidecar_frames(t_frames, [d.t0 for d in demos], params.fps, mono))
-    truth = render_frames(task, models, remap, t_frames, hand_state, head_T,
-                          lambda img, t: writer.write(img, int(round((t_dev0 + t - offset) * 1e9))), depth_frames)
-    writer.close()
-    tags_rgb, tags_depth = tag_shot(task, demos[0], scene, remap, cam, truth, seed, mono)
+    T_world_cam = head_Ts(t_frames)
+    # the mono-depth calibration shot's tags, seen from the first frame's head pose (their own RNG)
+    tags = place_tags(np.random.default_rng(np.random.SeedSequence([seed, 0x7A6])), cam, T_world_cam[0],
+                      demos[0].layout.table_height, [T[:2, 3] for T in demos[0].layout.poses.values()], mono)
+    models = []
+    for i, d in enumerate(demos):  # one model per demonstration: the table height and layout change between them
+        xml, assets, _ = build_record_xml(task, d.layout, scene, remap.size, remap.fovy, d.demo.shape.scale,
+                                          tags=tuple(tags) if i == 0 else (), tag_size_m=mono.tag_size_m,
+                                          samples=params.render_samples)
+        models.append(mujoco.MjModel.from_xml_string(xml, assets=assets))
+    renderers = [offscreen_renderer(m, remap.size, remap.size) for m in models]
+    try:
+        mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
+        truth = render_frames(task, renderers, mocaps, remap, t_frames, hand_state, T_world_cam,
+                              lambda img, t: writer.write(img, int(round((t_dev0 + t - offset) * 1e9))), depth_frames)
+        writer.close()
+        tags_rgb, tags_depth = tag_shot(task, renderers[0], mocaps[0], remap, truth["state"][0], T_world_cam[0])
+    finally:
+        for r in renderers:
+            r.close()
     write_sidecar(out, cam, writer.stamps, truth["depth"], tags_rgb, tags_depth, seed, mono)
     kp_cam = [apply(inv(T), st.kp_world[None])[0] for T, st in zip(truth["T_world_cam"], truth["state"])]
     vis = [present and visible(cam, k) for present, k in zip(truth["present"], kp_cam)]
@@ -243,52 +270,39 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
     return {"frames": n_frames, "success": all(d["success"] for d in demos_gt), "demos": len(demos)}
 
 
-def tag_shot(task: Task, dm: "_Demo", scene, remap: "FisheyeRemap", cam: Camera, truth: dict, seed: int,
-             p: MonoSidecarParams) -> tuple[np.ndarray, np.ndarray]:
-    """The mono-depth calibration shot: ArUco tags laid on the table, seen from the first frame's head pose,
-    the objects where they start, no hand. Returns its fisheye RGB (H, W, 3) and z-depth (H, W)."""
+def tag_shot(task: Task, r, mc: "_Mocap", remap: "FisheyeRemap", state0, T_world_cam0: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The mono-depth calibration shot: the ArUco tags laid on the table (the model's ``TAG_GROUP``), seen
+    from the first frame's head pose ``T_world_cam0`` (4, 4), the objects where they start (``state0``), no
+    hand. Returns its fisheye RGB (H, W, 3) and z-depth (H, W)."""
     import mujoco
 
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7A6]))
-    T0 = truth["T_world_cam"][0]
-    occupied = [T[:2, 3] for T in dm.layout.poses.values()]
-    tags = place_tags(rng, cam, T0, dm.layout.table_height, occupied, p)
-    xml, assets, _ = build_record_xml(task, dm.layout, scene, remap.size, remap.fovy, dm.demo.shape.scale,
-                                      tags=tuple(tags), tag_size_m=p.tag_size_m)
-    m = mujoco.MjModel.from_xml_string(xml, assets=assets)
-    mc = _Mocap(m, mujoco.MjData(m))
-    r = mujoco.Renderer(m, remap.size, remap.size)
-    try:
-        pose_scene(task, mc, truth["state"][0], False, T0)
-        return render_fisheye(r, mc.data, remap), render_fisheye(r, mc.data, remap, depth=True)
-    finally:
-        r.close()
+    option = mujoco.MjvOption()
+    option.geomgroup[TAG_GROUP] = 1
+    pose_scene(task, mc, state0, False, T_world_cam0)
+    return render_fisheye(r, mc.data, remap, option=option), render_fisheye(r, mc.data, remap, depth=True, option=option)
 
 
-def render_frames(task: Task, models: list, remap: "FisheyeRemap", t_frames: np.ndarray, hand_state, head_T,
-                  emit, depth_frames: frozenset[int] = frozenset()) -> dict[str, list]:
-    """Render the head camera at each time of ``t_frames`` (the scene of the demonstration it falls in),
+def render_frames(task: Task, renderers: list, mocaps: list["_Mocap"], remap: "FisheyeRemap", t_frames: np.ndarray,
+                  hand_state, T_world_cam: np.ndarray, emit, depth_frames: frozenset[int] = frozenset()
+                  ) -> dict[str, list]:
+    """Render the head camera, at the poses ``T_world_cam`` (F, 4, 4), at each time of ``t_frames`` (F,) (the
+    scene of the demonstration it falls in: one renderer and its mocap bodies per demonstration),
     passing each fisheye image (H, W, 3) and its time to ``emit``. Returns per frame: the true camera pose,
     the demonstrator's state, whether the hand is present, and the demonstration index; and ``depth``:
     frame index -> the fisheye z-depth (H, W) metres (0 outside the lens' field), for ``depth_frames``."""
-    import mujoco
-
-    renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
-    mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
     truth: dict[str, list] = {"T_world_cam": [], "state": [], "present": [], "demo": []}
     depth: dict[int, np.ndarray] = {}
     for k, t in enumerate(t_frames):
         i, st, present = hand_state(t)
         mc, r = mocaps[i], renderers[i]
-        T = head_T(t)
+        T = T_world_cam[k]
         pose_scene(task, mc, st, present, T)
         emit(render_fisheye(r, mc.data, remap), t)
         if k in depth_frames:
             depth[k] = render_fisheye(r, mc.data, remap, depth=True)
         for key, v in zip(truth, (T, st, present, i)):
             truth[key].append(v)
-    for r in renderers:
-        r.close()
     truth["depth"] = depth
     return truth
 
@@ -320,13 +334,14 @@ def pose_scene(task: Task, mc: "_Mocap", st, present: bool, T_world_cam: np.ndar
     mujoco.mj_camlight(m, d)
 
 
-def render_fisheye(r, data, remap: "FisheyeRemap", depth: bool = False) -> np.ndarray:
-    """The head camera's pinhole render remapped onto the fisheye: RGB (H, W, 3) uint8 or z-depth (H, W)."""
+def render_fisheye(r, data, remap: "FisheyeRemap", depth: bool = False, option=None) -> np.ndarray:
+    """The head camera's pinhole render remapped onto the fisheye: RGB (H, W, 3) uint8 or z-depth (H, W).
+    ``option``: the visual options (an ``mujoco.MjvOption``; MuJoCo's defaults when None)."""
     import mujoco
 
     if depth:
         r.enable_depth_rendering()
-    r.update_scene(data, camera="rgb")
+    r.update_scene(data, camera="rgb", scene_option=option)
     r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
     r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     img = r.render()

@@ -6,11 +6,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from geometry.hands import OPENPOSE_BONES
 from sim_eval.tasks.base import Layout, Task
 from sim_eval.world.aruco import marker_png, tag_geom_xml
-from sim_eval.world.mjcf import NO_CONTACT, distractor_assets, distractor_geoms, geom_xml, quat_wxyz, task_assets, world_xml
+from sim_eval.world.mjcf import NO_CONTACT, distractor_assets, distractor_geoms, geom_xml, task_assets, world_xml
+
+
+TAG_GROUP = 4  # the calibration shot's tags: a geom group MuJoCo's default visual options do not draw
 
 
 @dataclass
@@ -30,10 +34,11 @@ def sample_scene(rng: np.random.Generator) -> SceneParams:
 
 
 def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_size: int, fovy_deg: float,
-                     hand_scale: float, tags: tuple[np.ndarray, ...] = (), tag_size_m: float = 0.08
-                     ) -> tuple[str, dict[str, bytes], dict]:
+                     hand_scale: float, tags: tuple[np.ndarray, ...] = (), tag_size_m: float = 0.08,
+                     samples: int = 4) -> tuple[str, dict[str, bytes], dict]:
     """MJCF text, its texture assets, and names of the mocap bodies (for the recorder). ``tags``: ArUco tags
-    (ids 0, 1, ...) laid at these world poses (T_world_tag), for the mono-depth calibration shot."""
+    (ids 0, 1, ...) laid at these world poses (T_world_tag), for the mono-depth calibration shot, in the geom
+    group ``TAG_GROUP``, which a default render leaves out; ``samples``: the pinhole render's multisamples."""
     rng = np.random.default_rng(scene.seed)
     assets, tex_xml, materials = task_assets(task, scene.seed)
     d_assets, d_xml = distractor_assets(scene.seed, scene.n_distractors)
@@ -55,7 +60,7 @@ def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_siz
     occupied = [(T[0, 3], T[1, 3], 0.12) for T in layout.poses.values()]
     body += distractor_geoms(rng, scene.n_distractors, h, occupied, (-0.3, 0.3), 0.045, 0.6, NO_CONTACT)
     for i, T in enumerate(tags):
-        a, g = tag_geom_xml(T, tag_size_m, name=f"aruco{i}")
+        a, g = tag_geom_xml(T, tag_size_m, name=f"aruco{i}", group=TAG_GROUP)
         tex_xml.append(a)
         body.append(g)
         assets[f"aruco{i}.png"] = marker_png(i)
@@ -73,22 +78,23 @@ def build_record_xml(task: Task, layout: Layout, scene: SceneParams, pinhole_siz
         mocap["sites"].append(f"kp{k}")
     body.append(f'<body name="head" mocap="true"><camera name="rgb" fovy="{fovy_deg:.4f}"/></body>')
     xml = world_xml(f"{task.name}_record", h, tex_xml, body, scene.light_dir, scene.light_diffuse,
-                    (pinhole_size, pinhole_size), collide=False)
+                    (pinhole_size, pinhole_size), collide=False, offscreen_samples=samples)
     return xml, assets, mocap
 
 
 def bone_poses(kp_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per bone: midpoint (20, 3), quaternion wxyz aligning +z with the bone (20, 4), half-length (20,)."""
-    mids, quats, halves = [], [], []
-    for i, j in OPENPOSE_BONES:
-        a, b = kp_world[i], kp_world[j]
-        d = b - a
-        L = float(np.linalg.norm(d))
-        z = d / max(L, 1e-9)
-        x = np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0])
-        x /= np.linalg.norm(x)
-        R = np.stack([x, np.cross(z, x), z], -1)
-        mids.append(0.5 * (a + b))
-        quats.append(quat_wxyz(R))
-        halves.append(L / 2)
-    return np.array(mids), np.array(quats), np.array(halves)
+    a, b = kp_world[_BONE_FROM], kp_world[_BONE_TO]
+    d = b - a
+    L = np.linalg.norm(d, axis=1)
+    z = d / np.maximum(L, 1e-9)[:, None]
+    up = np.where((np.abs(z[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    R = np.stack([x, np.cross(z, x), z], -1)
+    quats = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    return 0.5 * (a + b), quats, L / 2
+
+
+_BONE_FROM = np.array([i for i, _ in OPENPOSE_BONES])
+_BONE_TO = np.array([j for _, j in OPENPOSE_BONES])

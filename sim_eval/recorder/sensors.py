@@ -31,18 +31,17 @@ def slam_trajectory(rng: np.random.Generator, T_world_cam: np.ndarray, T_device_
     return T_wd_true, T_wd
 
 
-def mps_hand_tracking(rng: np.random.Generator, t_hand: np.ndarray, hand_state, head_T, cam: Camera,
+def mps_hand_tracking(rng: np.random.Generator, t_hand: np.ndarray, hand_state, T_world_cam: np.ndarray, cam: Camera,
                       T_device_rgb: np.ndarray, n_demos: int, params):
-    """MPS hand tracking at the times ``t_hand`` (H,): a per-demonstration bias N(0, mps_bias_sigma_m) per
+    """MPS hand tracking at the times ``t_hand`` (H,), the true RGB camera at ``T_world_cam`` (H, 4, 4): a per-demonstration bias N(0, mps_bias_sigma_m) per
     axis plus per-frame noise on the landmarks and the wrist pose, noisy normals. Returns (confidence (H,),
     landmarks (H, 21, 3) Aria order, T_device_wrist (H, 4, 4), palm normals (H, 3), wrist normals (H, 3)),
     device frame; confidence -1 where the hand is out of view."""
     bias = {i: rng.normal(0, params.mps_bias_sigma_m, 3) for i in range(n_demos)}
     conf, lm_dev, T_dw, pn, wn = [], [], [], [], []
     sig_n = np.radians(params.mps_normal_sigma_deg) / np.sqrt(2)
-    for t in t_hand:
+    for t, T_wc_t in zip(t_hand, T_world_cam):
         i, st, present = hand_state(t)
-        T_wc_t = head_T(t)
         kp_cam = apply(inv(T_wc_t), st.kp_world[None])[0]
         vis = present and visible(cam, kp_cam)
         T_dev_world = T_device_rgb @ inv(T_wc_t)

@@ -17,9 +17,9 @@ def marker_png(marker_id: int = 0, pixels: int = 480, border_bits: int = 1) -> b
     return buf.tobytes()
 
 
-def tag_geom_xml(T_frame_tag: np.ndarray, size_m: float, name: str = "aruco0") -> tuple[str, str]:
-    """(asset xml, geom xml) of a thin box showing the tag, centred on T_frame_tag (tag's z = its normal).
-    ``size_m`` is the black square's side; the texture's white margin makes the box 4/3 of it."""
+def tag_geom_xml(T_frame_tag: np.ndarray, size_m: float, name: str = "aruco0", group: int = 0) -> tuple[str, str]:
+    """(asset xml, geom xml) of a thin box showing the tag, centred on T_frame_tag (tag's z = its normal), in
+    the geom ``group``. ``size_m`` is the black square's side; the texture's white margin makes the box 4/3 of it."""
     from scipy.spatial.transform import Rotation
 
     half = size_m * (4.0 / 3.0) / 2
@@ -28,5 +28,5 @@ def tag_geom_xml(T_frame_tag: np.ndarray, size_m: float, name: str = "aruco0") -
     asset = (f'<texture name="tex_{name}" type="2d" file="{name}.png"/>'
              f'<material name="mat_{name}" texture="tex_{name}" texuniform="false" specular="0" shininess="0"/>')
     geom = (f'<geom name="{name}" type="box" size="{half} {half} 0.0005" pos="{p[0]} {p[1]} {p[2]}" '
-            f'quat="{w} {x} {y} {z}" material="mat_{name}" contype="0" conaffinity="0"/>')
+            f'quat="{w} {x} {y} {z}" material="mat_{name}" group="{group}" contype="0" conaffinity="0"/>')
     return asset, geom

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 _MCP_X = {"index": 0.024, "middle": 0.003, "ring": -0.017, "pinky": -0.035}
 _MCP_Y = {"index": 0.085, "middle": 0.088, "ring": 0.083, "pinky": 0.074}
@@ -75,4 +74,7 @@ R_BASE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # palm 
 
 def palm_rotation(yaw: float, pitch: float) -> np.ndarray:
     """R_world_palm (3, 3) of a hand whose fingers point at ``yaw`` in the table plane, tipped down by ``pitch``."""
-    return Rotation.from_euler("z", yaw).as_matrix() @ R_BASE @ Rotation.from_euler("x", pitch).as_matrix()
+    cz, sz, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    R_z = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    R_x = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    return R_z @ R_BASE @ R_x

@@ -80,8 +80,9 @@ def distractor_geoms(rng: np.random.Generator, n: int, table_height: float, occu
 
 def world_xml(model: str, table_height: float, assets_xml: list[str], bodies: list[str], light_dir, light_diffuse: float,
               offscreen: tuple[int, int], collide: bool, option: str = "", visual_extra: str = "",
-              fixtures: str = "", after_worldbody: str = "") -> str:
-    """The whole MJCF document: the room (floor, table, ``fixtures``, wall, a directional light) around ``bodies``."""
+              fixtures: str = "", after_worldbody: str = "", offscreen_samples: int = 4) -> str:
+    """The whole MJCF document: the room (floor, table, ``fixtures``, wall, a directional light) around ``bodies``.
+    ``offscreen_samples``: the offscreen buffer's multisamples (MuJoCo's default 4)."""
     h = table_height
     nc = "" if collide else " " + NO_CONTACT
     ld = " ".join(f"{v:.3f}" for v in light_dir)
@@ -89,7 +90,7 @@ def world_xml(model: str, table_height: float, assets_xml: list[str], bodies: li
     return f"""<mujoco model="{model}">
   <compiler angle="radian"/>
   {option}
-  <visual><global offwidth="{offscreen[0]}" offheight="{offscreen[1]}"/><quality shadowsize="0"/>
+  <visual><global offwidth="{offscreen[0]}" offheight="{offscreen[1]}"/><quality shadowsize="0" offsamples="{offscreen_samples}"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.3 0.3 0.3"/>{visual_extra}</visual>
   <asset>{''.join(assets_xml)}
     <texture name="tex_floor" type="2d" builtin="checker" rgb1=".35 .33 .3" rgb2=".28 .27 .25" width="256" height="256"/>

@@ -27,7 +27,6 @@ from geometry.se3 import apply, inv, make_T
 from pipeline.hashing import code_fingerprint, hash_parts
 from sim_eval.tasks import get_task, task_module
 from sim_eval.tasks.base import Layout, Task, WorldState
-from sim_eval.world.renderer import offscreen_renderer
 
 from .aria_io import FrameWriter, write_hand_tracking, write_online_calibration, write_trajectory
 from .demo import Demonstrator, Head
@@ -214,7 +213,7 @@ def record_episode(task_name: str, seed: int, params: RecordParams, out: Path) -
                                           tags=tuple(tags) if i == 0 else (), tag_size_m=mono.tag_size_m,
                                           samples=params.render_samples)
         models.append(mujoco.MjModel.from_xml_string(xml, assets=assets))
-    renderers = [offscreen_renderer(m, remap.size, remap.size) for m in models]
+    renderers = [mujoco.Renderer(m, remap.size, remap.size) for m in models]
     try:
         mocaps = [_Mocap(m, mujoco.MjData(m)) for m in models]
         truth = render_frames(task, renderers, mocaps, remap, t_frames, hand_state, T_world_cam,

@@ -14,7 +14,6 @@ import numpy as np
 
 from geometry import se3
 from geometry.camera import Camera
-from sim_eval.world.renderer import offscreen_renderer
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -25,7 +24,7 @@ def render_phone(scene, width: int | None = None, height: int | None = None, dep
 
     p = scene.cfg.phone
     w, h = width or p.width, height or p.height
-    with offscreen_renderer(scene.model, h, w) as r:
+    with mujoco.Renderer(scene.model, h, w) as r:
         r.update_scene(scene.data, camera="phone")
         rgb = r.render().copy()
         d = None

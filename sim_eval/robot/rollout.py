@@ -23,7 +23,6 @@ import numpy as np
 from geometry import se3
 
 from sim_eval.tasks import get_task
-from sim_eval.world.renderer import offscreen_renderer
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
@@ -189,7 +188,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     if video_path is not None:
         vw = p.video_width
         vh = int(round(vw * p.scene.phone.height / p.scene.phone.width))
-        renderer = offscreen_renderer(scene.model, vh, vw)
+        renderer = mujoco.Renderer(scene.model, vh, vw)
     ik_err, t_ctrl = [], 0.0
     tcp_path, cmd_path, closed_path, object_path = [], [], [], []
     moved = scene.task.moved_object(scene.layout)

@@ -1,5 +1,6 @@
-"""Recording speed: 100 bread demonstrations at the default 512x512, 15 fps, 2 LocalCluster workers,
-then the ingest stage over them (2 workers against 1)."""
+"""Recording speed: 100 bread demonstrations at the default 512x512, 15 fps, 2 LocalCluster workers (target:
+180 s); 20 of them again with ``record.render_samples=4`` (MuJoCo's multisampling) against the default 0, in
+the same run; then the ingest stage over the 100 (2 workers against 1)."""
 from __future__ import annotations
 
 import json
@@ -31,11 +32,21 @@ def run(out: Path, episodes: int = 100) -> dict:
     wall = _run("record", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--root", str(out), "--workers", "2")
     s = json.loads((out / "recordings/bread/record_summary.json").read_text())["summary"]
     print(f"recorded {episodes} bread demos (512x512, 15 fps): {s['frames_recorded']} frames in {wall:.1f} s "
-          f"= {s['frames_recorded'] / wall:.1f} frames/s on 2 workers (target: 100 demos <= 600 s)")
+          f"= {s['frames_recorded'] / wall:.1f} frames/s on 2 workers (target: 100 demos <= 180 s)")
+    ab = {}
+    for samples in (4, 0):  # the same 20 seeds, fresh roots
+        root = out / f"ab_samples{samples}"
+        (root / "datasets").mkdir(parents=True)
+        shutil.copytree(REPO / "datasets/bread", root / "datasets/bread")
+        ab[samples] = _run("record", "--task", DEFAULT_TASK, "--episodes", "20", "--root", str(root), "--workers", "2",
+                           "--set", f"record.render_samples={samples}")
+        shutil.rmtree(root)
+    print(f"20 demos: render_samples=4 {ab[4]:.1f} s, render_samples=0 (default) {ab[0]:.1f} s: {ab[4] / ab[0]:.2f}x")
     t1 = _run("dataset", "--task", DEFAULT_TASK, "--root", str(out), "--no-record", "--workers", "1", "--quiet", "--only", "ingest")
     shutil.rmtree(out / "cache")
     t2 = _run("dataset", "--task", DEFAULT_TASK, "--root", str(out), "--no-record", "--workers", "2", "--quiet", "--only", "ingest")
     print(f"ingest of {episodes} episodes: 1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x")
     return {"episodes": episodes, "frames": s["frames_recorded"], "record_wall_s": round(wall, 1),
             "record_fps": round(s["frames_recorded"] / wall, 1), "ingest_1w_s": round(t1, 1),
-            "ingest_2w_s": round(t2, 1), "ingest_speedup": round(t1 / t2, 2)}
+            "ingest_2w_s": round(t2, 1), "ingest_speedup": round(t1 / t2, 2), "samples4_20_s": round(ab[4], 1),
+            "samples0_20_s": round(ab[0], 1), "samples_ratio": round(ab[4] / ab[0], 2)}

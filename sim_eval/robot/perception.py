@@ -186,15 +186,16 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
 
 @lru_cache(maxsize=4)
 def store_shapes(store_path: str, names: tuple[str, ...]) -> dict:
-    """The mean object shapes (``stages.shapes.object_shapes``) of a dataset store's source demonstrations,
-    for the points ``names`` in the store's order."""
+    """The mean object shapes of a dataset store's source demonstrations, each object's and each rigid
+    group's (``stages.layout.shapes_with_groups``), for the points ``names`` in the store's order."""
     from policies.data import load_store
-    from stages.shapes import object_shapes
+    from stages.layout import shapes_with_groups
 
     store = load_store(Path(store_path))
     if list(store.point_names) != list(names):
         raise ValueError(f"{store_path}: point names {store.point_names} differ from the evaluation's {list(names)}")
-    return object_shapes(np.stack([e.object_points for e in store.episodes if not e.augmented]), list(names))
+    # objects that keep their places relative to each other (a rack and the books in it) also make one shape
+    return shapes_with_groups(np.stack([e.object_points for e in store.episodes if not e.augmented]), list(names))
 
 
 def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:

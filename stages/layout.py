@@ -62,9 +62,13 @@ def rigid_groups(prior: LayoutPrior, max_spread_m: float = 0.015) -> list[tuple[
 def shapes_with_groups(point_sets: np.ndarray, names: list[str], max_spread_m: float = 0.015) -> dict[str, ObjectShape]:
     """Each object's mean shape (``stages.shapes.object_shapes``), then one shape per ``rigid_groups`` set
     of objects (keyed ``rack+near+far``), after them: ``stages.shapes.complete`` fits the group after each
-    object's own, so a whole object matched elsewhere is put back where the others of its group say it is."""
+    object's own, so a whole object matched elsewhere is put back where the others of its group say it is.
+    A group's shape is kept only where every point of the aligned demonstrations lies within
+    ``max_spread_m`` of it (median): equal distances do not make a rigid layout (an object placed on
+    either side of another, mirrored, keeps its distance)."""
     shapes = object_shapes(point_sets, names)
     for group in rigid_groups(layout_prior(point_sets, names), max_spread_m):
         joined = ["+".join(group) + "/" + n if n.split("/", 1)[0] in group else n for n in names]
-        shapes.update({k: v for k, v in object_shapes(point_sets, joined).items() if "+" in k})
+        shapes.update({k: v for k, v in object_shapes(point_sets, joined).items()
+                       if "+" in k and float(np.max(v.spread_m)) <= max_spread_m})
     return shapes

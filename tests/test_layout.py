@@ -48,3 +48,19 @@ def test_the_joined_shape_puts_back_a_whole_object_matched_elsewhere():
     assert replaced[0:3].all() and not replaced[3:6].any()
     assert np.linalg.norm(done[0:6] - truth[0:6], axis=1).max() < 0.01
     assert np.allclose(done[6:], own_only[6:])  # the loose book is left to its own shape
+
+
+def test_a_group_placed_either_side_mirrored_keeps_its_distances_but_gets_no_joined_shape():
+    rng = np.random.default_rng(2)
+    demos = []
+    for k in range(40):
+        P = _demo(rng)
+        if k % 2:  # the book on the other side of the rack: the same distances, the layout mirrored
+            c = P[0:3].mean(0)
+            n = np.cross(P[1] - P[0], P[2] - P[0])
+            n /= np.linalg.norm(n)
+            P[3:6] -= 2 * np.outer((P[3:6] - c) @ n, n)
+        demos.append(P)
+    P = np.stack(demos)
+    assert rigid_groups(layout_prior(P, NAMES)) == [("rack", "near")]
+    assert list(shapes_with_groups(P, NAMES)) == ["rack", "near", "book"]

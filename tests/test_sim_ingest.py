@@ -271,3 +271,27 @@ def test_two_recorders_of_the_same_task_at_once_both_finish(tmp_path):
     rec = tmp_path / "recordings/bread/ep0000"
     assert (rec / "ground_truth/episode.json").exists() and (rec / "sidecars/mono_depth/depth.npz").exists()
     assert not [p for p in (tmp_path / "recordings/bread/.store").iterdir() if p.name.startswith(".tmp")]
+
+
+def test_the_calibration_shot_shows_its_tags_and_the_frames_do_not(tmp_path):
+    """The tags share the frames' model in a geom group the frames' render leaves out (one renderer a
+    recording): tags are found in the calibration shot (3 or more of its 5: the lens' edge blurs some), none
+    in any frame."""
+    import cv2
+
+    from geometry.aruco import detect_corners
+    from sim_eval.recorder.mono_depth import MonoSidecarParams
+
+    record_episode("bread", 3, RecordParams(), tmp_path / "r")  # 512 px: the tags are too small at 256
+    shot = cv2.imread(str(tmp_path / "r/sidecars/mono_depth/tags_rgb.jpg"))[:, :, ::-1]
+    found = detect_corners(np.ascontiguousarray(shot))
+    assert len(found) >= 3 and set(found) <= set(range(MonoSidecarParams().n_tags))
+    cap = cv2.VideoCapture(str(tmp_path / "r/rgb/frames.avi"))
+    n = 0
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        n += 1
+        assert not detect_corners(np.ascontiguousarray(frame[:, :, ::-1])), f"a tag in frame {n - 1}"
+    assert n > 50

@@ -36,12 +36,16 @@ def test_a_task_from_the_test_tree_records_builds_a_store_and_its_oracle_solves_
     folder = tmp_path / "datasets" / "cube"
     folder.mkdir(parents=True)
     (folder / "task.toml").write_text('description = "put the cube into the tray"\nsimulated = true\n')
-    r = subprocess.run([sys.executable, "-m", "sim_eval.recorder.labels", "--task", "cube", "--out", str(folder)],
+    # the toy cube's classical correspondence is marginal (of its first 6 recordings, 2 kept with MuJoCo's 4x
+    # multisampling, 1 with the default 0): this test is about a task module's plumbing, so it renders as
+    # its task was designed, labels and recordings alike
+    render = ("--set", "record.render_samples=4")
+    r = subprocess.run([sys.executable, "-m", "sim_eval.recorder.labels", "--task", "cube", "--out", str(folder), *render],
                        env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     labels = json.loads((folder / "labels.json").read_text())
     assert sorted(labels["groups"]) == ["cube", "tray"] and len(labels["points"]) == 10
-    _cli(tmp_path, "record", "--task", "cube", "--episodes", "3", "--workers", "2")
+    _cli(tmp_path, "record", "--task", "cube", "--episodes", "3", "--workers", "2", *render)
     meta = [json.loads((tmp_path / f"recordings/cube/ep000{i}/ground_truth/episode.json").read_text()) for i in range(3)]
     assert all(d["success"] for m in meta for d in m["demos"])  # every scripted demonstration succeeds
     out = _cli(tmp_path, "dataset", "--task", "cube", "--episodes", "3", "--no-record", "--workers", "2", "--quiet")

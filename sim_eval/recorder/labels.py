@@ -20,6 +20,8 @@ The groups, further views and part outlines are the task module's (``label_group
 """
 from __future__ import annotations
 
+import dataclasses
+
 import argparse
 import json
 import tempfile
@@ -55,7 +57,7 @@ def silhouette_world(spec, T_world_obj: np.ndarray, n: int = 24) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def _reference(task: str, seed: int, width: int):
+def _reference(task: str, seed: int, width: int, params=None):
     """The first frame (H, W, 3) BGR of the recording with ``seed``, its camera, the object poses (world)
     and every true keypoint in that frame's camera: (img, cam, poses, names, pts_cam)."""
     import cv2
@@ -67,7 +69,7 @@ def _reference(task: str, seed: int, width: int):
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "ref"
-        record_episode(task, seed, RecordParams(width=width), rec)
+        record_episode(task, seed, dataclasses.replace(params or RecordParams(), width=width), rec)
         meta = json.loads((rec / "ground_truth/episode.json").read_text())
         gt = np.load(rec / "ground_truth/frames.npz")
         cap = cv2.VideoCapture(str(rec / "rgb/frames.avi"))
@@ -126,13 +128,13 @@ def _uv_json(names, uv) -> dict:
     return {n: [round(float(u), 2), round(float(v), 2)] for n, (u, v) in zip(names, uv)}
 
 
-def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512) -> dict:
+def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int = 512, params=None) -> dict:
     import cv2
 
     from sim_eval.tasks import get_task
 
     spec = get_task(task)
-    img, cam, poses, names, pts_cam = _reference(task, seed, width)
+    img, cam, poses, names, pts_cam = _reference(task, seed, width, params)
     uv, vis = cam.project(pts_cam)
     if not vis.all():
         raise RuntimeError(f"reference seed {seed}: points outside the image: {[n for n, v in zip(names, vis) if not v]}")
@@ -159,7 +161,7 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
         s += 1
         if s > seed + 4 * count + 8 + (40 if spread else 0):
             raise RuntimeError(f"{task}: only {len(views)} of {count} further reference views show {view_groups}")
-        v_img, v_cam, v_poses, v_names, v_pts = _reference(task, s, width)
+        v_img, v_cam, v_poses, v_names, v_pts = _reference(task, s, width, params)
         v_uv, v_vis = v_cam.project(v_pts[[v_names.index(n) for n in mine]])
         if not v_vis.all():
             continue
@@ -185,9 +187,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)
     ap.add_argument("--out", default=None, help="default: datasets/<task>")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="record.PARAM=VALUE",
+                    help="the reference recordings' parameters (as egozero record takes them)")
     a = ap.parse_args(argv)
     out = Path(a.out) if a.out else Path(__file__).resolve().parents[2] / "datasets" / a.task
-    labels = make_labels(a.task, out)
+    from .record import params_from_sets
+
+    labels = make_labels(a.task, out, params=params_from_sets(a.sets))
     print(f"{a.task}: {len(labels['points'])} labelled points -> {out / 'labels.json'}")
     return 0
 

@@ -63,7 +63,7 @@ class DaskExecutor:
             memory = os.environ.get(MEMORY_ENV) or "auto"  # "auto": the machine's memory / workers
             # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers; any such setting also turns off
             # glibc's adaptive mmap threshold, so every frame-sized array is mmap'ed, faulted in and unmapped
-            # again: a recording then costs 35-50 % more CPU (docs/benchmarks.md). Unset here, for our cluster.
+            # again: a recording then costs 25-40 % more CPU (docs/benchmarks.md). Unset here, for our cluster.
             with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 self.cluster = LocalCluster(
                     n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", memory_limit=memory,

@@ -6,12 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from geometry.hands import OPENPOSE_BONES
 from sim_eval.tasks.base import Layout, Task
 from sim_eval.world.aruco import marker_png, tag_geom_xml
-from sim_eval.world.mjcf import NO_CONTACT, distractor_assets, distractor_geoms, geom_xml, task_assets, world_xml
+from sim_eval.world.mjcf import NO_CONTACT, distractor_assets, distractor_geoms, geom_xml, quat_wxyz, task_assets, world_xml
 
 
 TAG_GROUP = 4  # the calibration shot's tags: a geom group MuJoCo's default visual options do not draw
@@ -92,8 +91,7 @@ def bone_poses(kp_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     x = np.cross(z, up)
     x /= np.linalg.norm(x, axis=1, keepdims=True)
     R = np.stack([x, np.cross(z, x), z], -1)
-    quats = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
-    return 0.5 * (a + b), quats, L / 2
+    return 0.5 * (a + b), quat_wxyz(R), L / 2
 
 
 _BONE_FROM = np.array([i for i, _ in OPENPOSE_BONES])

@@ -12,9 +12,8 @@ NO_CONTACT = 'contype="0" conaffinity="0"'
 
 
 def quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """(4,) MuJoCo's quaternion (w, x, y, z) of a rotation matrix (3, 3)."""
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
+    """(..., 4) MuJoCo's quaternions (w, x, y, z) of rotation matrices (..., 3, 3)."""
+    return Rotation.from_matrix(R).as_quat()[..., [3, 0, 1, 2]]
 
 
 def pose_attr(T: np.ndarray) -> str:

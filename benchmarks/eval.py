@@ -26,7 +26,9 @@ def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
     labels = REPO / "datasets" / task / "labels.json"
     p = EvalParams(video_episodes=0)
     res: dict = {"task": task, "episodes": episodes}
-    pcfg, tcfg = parse_sets([])
+    from pipeline.tasks import task_train_sets
+
+    pcfg, tcfg = parse_sets(task_train_sets(REPO, task))  # the policy `egozero train --task` makes
     store = REPO / "datasets" / task / "dataset.zarr"
     actors = {"oracle": lambda s: OracleActor(s, p.control.control_hz)}
     if store.exists():

@@ -4,6 +4,8 @@
     simulated = true                 # recordings can be made by `egozero record`
     [params]                         # stage.param = value, applied before --set
     "episode.subsample" = 2
+    [train]                          # policy.X / train.X = value: this task's training defaults, before --set
+    "policy.mid_spread" = false
 """
 from __future__ import annotations
 
@@ -44,11 +46,18 @@ class TaskSpec:
     simulated: bool = True
     params: dict[str, Any] = field(default_factory=dict)
     description: str = ""  # what the task is, in words (an export's task string)
+    train: dict[str, Any] = field(default_factory=dict)  # policy.X / train.X -> value, before the user's --set
 
     def param_sets(self) -> list[str]:
         import json
 
         return [f"{k}={json.dumps(v)}" for k, v in sorted(self.params.items())]
+
+    def train_sets(self) -> list[str]:
+        """This task's training defaults as ``--set`` strings (the user's own --set come after and win)."""
+        import json
+
+        return [f"{k}={json.dumps(v)}" for k, v in sorted(self.train.items())]
 
 
 def load_task(layout: Layout, task: str) -> TaskSpec:
@@ -58,8 +67,20 @@ def load_task(layout: Layout, task: str) -> TaskSpec:
         raise FileNotFoundError(f"no task spec {path}; known tasks: {known}")
     with open(path, "rb") as f:
         doc = tomllib.load(f)
-    unknown = set(doc) - {"dag", "simulated", "params", "description"}
+    unknown = set(doc) - {"dag", "simulated", "params", "description", "train"}
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
+    train = dict(doc.get("train", {}))
+    bad = sorted(k for k in train if k.split(".", 1)[0] not in ("policy", "train"))
+    if bad:
+        raise ValueError(f"{path}: [train] keys must be policy.X or train.X, got {bad}")
     return TaskSpec(name=task, dag=doc.get("dag", DEFAULT_DAG), simulated=bool(doc.get("simulated", True)),
-                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")))
+                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")), train=train)
+
+
+def task_train_sets(root: Path, task: str) -> list[str]:
+    """``datasets/<task>/task.toml``'s [train] defaults as --set strings; none for a task without a spec."""
+    layout = Layout(Path(root))
+    if not (layout.dataset_dir(task) / "task.toml").exists():
+        return []
+    return load_task(layout, task).train_sets()

@@ -71,7 +71,9 @@ def actor_for(row: Row, root: Path, task: str, progress: bool) -> ActorSpec:
         return ActorSpec("affordance", str(train_affordance(store, runs)))
     from policies.trainer import parse_sets, train
 
-    pcfg, tcfg = parse_sets(list(row.train_sets))
+    from pipeline.tasks import task_train_sets
+
+    pcfg, tcfg = parse_sets(task_train_sets(root, task) + list(row.train_sets))
     return ActorSpec("policy", str(train(store, runs, pcfg, tcfg, progress=progress)))
 
 

@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
-    from policies.trainer import parse_sets, train
+    from policies.train_cli import task_configs
+    from policies.trainer import train
     from sim_eval.robot.evaluate import ActorSpec
     from sim_eval.robot.actors import OracleActor
     from sim_eval.robot.rollout import EvalParams, run_episode
@@ -26,9 +27,7 @@ def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
     labels = REPO / "datasets" / task / "labels.json"
     p = EvalParams(video_episodes=0)
     res: dict = {"task": task, "episodes": episodes}
-    from pipeline.tasks import task_train_sets
-
-    pcfg, tcfg = parse_sets(task_train_sets(REPO, task))  # the policy `egozero train --task` makes
+    pcfg, tcfg = task_configs(REPO, task, [])  # the policy `egozero train --task` makes
     store = REPO / "datasets" / task / "dataset.zarr"
     actors = {"oracle": lambda s: OracleActor(s, p.control.control_hz)}
     if store.exists():

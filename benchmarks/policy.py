@@ -31,8 +31,8 @@ def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> 
     from policies.closed_loop import grasp_errors
     from policies.data import load_store, split_by_source
     from policies.inference import Policy
-    from pipeline.tasks import task_train_sets
-    from policies.trainer import parse_sets, train
+    from policies.train_cli import task_configs
+    from policies.trainer import train
     from sim_eval.robot.evaluate import ActorSpec, evaluate, params_from_sets
 
     from sim_eval.tasks import task_names
@@ -45,7 +45,7 @@ def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> 
             continue
         episodes_all = load_store(store).episodes
         for name, sets in VARIANTS.items():
-            pcfg, tcfg = parse_sets(task_train_sets(REPO, task) + sets)
+            pcfg, tcfg = task_configs(REPO, task, sets)
             run_dir = train(store, REPO / "runs" / task, pcfg, tcfg, progress=False)
             cfg = json.loads((run_dir / "config.json").read_text())
             _, val = split_by_source(episodes_all, cfg["train"]["val_fraction"], cfg["train"]["seed"])

@@ -49,15 +49,18 @@ class TaskSpec:
     train: dict[str, Any] = field(default_factory=dict)  # policy.X / train.X -> value, before the user's --set
 
     def param_sets(self) -> list[str]:
-        import json
-
-        return [f"{k}={json.dumps(v)}" for k, v in sorted(self.params.items())]
+        return _as_sets(self.params)
 
     def train_sets(self) -> list[str]:
         """This task's training defaults as ``--set`` strings (the user's own --set come after and win)."""
-        import json
+        return _as_sets(self.train)
 
-        return [f"{k}={json.dumps(v)}" for k, v in sorted(self.train.items())]
+
+def _as_sets(table: dict[str, Any]) -> list[str]:
+    """A task.toml table -> ``key=JSON value`` strings, as ``--set`` takes them, in key order."""
+    import json
+
+    return [f"{k}={json.dumps(v)}" for k, v in sorted(table.items())]
 
 
 def load_task(layout: Layout, task: str) -> TaskSpec:

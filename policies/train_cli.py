@@ -7,6 +7,17 @@ enter before the user's ``--set`` (which win), as ``[params]`` do for the stages
 """
 from __future__ import annotations
 
+from pathlib import Path
+
+
+def task_configs(root: Path, task: str, sets: list[str]):
+    """(PolicyConfig, TrainConfig) of ``task`` under project ``root``: its [train] defaults, then ``sets``."""
+    from pipeline.tasks import task_train_sets
+
+    from .trainer import parse_sets
+
+    return parse_sets(task_train_sets(root, task) + list(sets))
+
 
 def cmd_train(args) -> int:
     from pipeline.tasks import Layout, task_train_sets

@@ -40,23 +40,11 @@ def layout_prior(point_sets: np.ndarray, names: list[str], min_spread_m: float =
 def rigid_groups(prior: LayoutPrior, max_spread_m: float = 0.015) -> list[tuple[str, ...]]:
     """The sets of two or more objects that keep their mutual distances within ``max_spread_m`` over the
     demonstrations (connected through such pairs): a rack and the books standing in it."""
-    G = len(prior.objects)
-    link = prior.spread_m <= max_spread_m
-    seen, out = set(), []
-    for i in range(G):
-        if i in seen:
-            continue
-        comp, todo = [], [i]
-        while todo:
-            k = todo.pop()
-            if k in seen:
-                continue
-            seen.add(k)
-            comp.append(k)
-            todo += [j for j in range(G) if j != k and link[k, j] and j not in seen]
-        if len(comp) > 1:
-            out.append(tuple(prior.objects[k] for k in sorted(comp)))
-    return out
+    from scipy.sparse.csgraph import connected_components
+
+    _, label = connected_components(prior.spread_m <= max_spread_m, directed=False)
+    comps = [np.flatnonzero(label == c) for c in np.unique(label)]
+    return [tuple(prior.objects[k] for k in comp) for comp in sorted(comps, key=lambda c: c[0]) if len(comp) > 1]
 
 
 def shapes_with_groups(point_sets: np.ndarray, names: list[str], max_spread_m: float = 0.015) -> dict[str, ObjectShape]:

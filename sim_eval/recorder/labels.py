@@ -20,9 +20,8 @@ The groups, further views and part outlines are the task module's (``label_group
 """
 from __future__ import annotations
 
-import dataclasses
-
 import argparse
+import dataclasses
 import json
 import tempfile
 from pathlib import Path

@@ -302,10 +302,10 @@ def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: li
         if not (run / "weights.pt").exists():
             raise FileNotFoundError(f"checkpoint {run}: no weights.pt (a run folder of `egozero train`)")
         return run
-    from pipeline.tasks import task_train_sets
-    from policies.trainer import parse_sets, train
+    from policies.train_cli import task_configs
+    from policies.trainer import train
 
-    pcfg, tcfg = parse_sets(task_train_sets(root, task) + list(train_sets))  # as `egozero train --task` does
+    pcfg, tcfg = task_configs(root, task, train_sets)  # as `egozero train --task` does
     store = Path(tcfg.store) if tcfg.store else root / "datasets" / task / "dataset.zarr"
     return train(store, root / "runs" / task, pcfg, tcfg, progress=progress)
 

@@ -69,11 +69,10 @@ def actor_for(row: Row, root: Path, task: str, progress: bool) -> ActorSpec:
         from policies.affordance import train_affordance
 
         return ActorSpec("affordance", str(train_affordance(store, runs)))
-    from policies.trainer import parse_sets, train
+    from policies.train_cli import task_configs
+    from policies.trainer import train
 
-    from pipeline.tasks import task_train_sets
-
-    pcfg, tcfg = parse_sets(task_train_sets(root, task) + list(row.train_sets))
+    pcfg, tcfg = task_configs(root, task, row.train_sets)
     return ActorSpec("policy", str(train(store, runs, pcfg, tcfg, progress=progress)))
 
 

@@ -97,7 +97,10 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
     colours, brightness-invariant): either alone matches table or skin."""
     import cv2
 
+    from .masked_ncc import MaskedNCC
+
     h, w = tmpl.shape[:2]
+    ncc = MaskedNCC(image)  # the image's spectra once, for every rotation and scale
     best: dict[float, tuple[float, np.ndarray]] = {}
     for s in p.scales:
         side = int(np.ceil(max(h, w) * s * 1.5)) | 1
@@ -109,9 +112,8 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
             m = cv2.warpAffine(mask, M, (side, side), flags=cv2.INTER_NEAREST)
             if side >= min(image.shape[:2]) or m.sum() == 0:
                 continue
+            r, rc = ncc(t, m)  # OpenCV's masked TM_CCOEFF_NORMED and TM_CCORR_NORMED (stages.masked_ncc)
             with np.errstate(invalid="ignore"):
-                r = cv2.matchTemplate(image, t, cv2.TM_CCOEFF_NORMED, mask=m)
-                rc = cv2.matchTemplate(image, t, cv2.TM_CCORR_NORMED, mask=m)
                 r = np.maximum(r, 0) * np.clip((rc - p.colour_floor) / (1 - p.colour_floor), 0, 1)
             r[~np.isfinite(r)] = -2.0
             if exclude is not None:

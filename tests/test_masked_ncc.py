@@ -1,0 +1,52 @@
+"""The FFT masked NCC (stages.masked_ncc) against OpenCV's masked matchTemplate, which it replaces."""
+import cv2
+import numpy as np
+import pytest
+
+from stages.masked_ncc import MaskedNCC
+
+
+def _scene(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur((rng.random((200, 240, 3)) * 255).astype(np.uint8), (5, 5), 0)
+    img[80:130, 60:120] = (120, 80, 40)  # a flat patch: no mean-free score there
+    return img
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scores_equal_opencv_masked_match_template(seed):
+    img = _scene(seed)
+    ncc = MaskedNCC(img)
+    rng = np.random.default_rng(10 + seed)
+    for _ in range(6):
+        h, w = rng.integers(6, 70, 2)
+        y, x = rng.integers(0, img.shape[0] - h), rng.integers(0, img.shape[1] - w)
+        t = img[y:y + h, x:x + w].copy()
+        m = np.zeros((h, w), np.uint8)
+        cv2.ellipse(m, (int(w) // 2, int(h) // 2), (max(int(w) // 2 - 1, 1), max(int(h) // 2 - 1, 1)), 30, 0, 360, 255, -1)
+        ccoeff, ccorr = ncc(t, m)
+        want_coeff = cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED, mask=m)
+        want_corr = cv2.matchTemplate(img, t, cv2.TM_CCORR_NORMED, mask=m)
+        assert ccoeff.shape == want_coeff.shape == (img.shape[0] - h + 1, img.shape[1] - w + 1)
+        assert np.array_equal(np.isfinite(ccoeff), np.isfinite(want_coeff))  # flat windows: NaN in both
+        f = np.isfinite(want_coeff)
+        assert np.abs(ccoeff[f] - want_coeff[f]).max() < 2e-5
+        assert np.abs(ccorr - want_corr).max() < 2e-5
+        if f[y, x]:  # the template's own place scores 1 (unless it lies on the flat patch)
+            assert ccoeff[y, x] == pytest.approx(1.0, abs=1e-4)
+            assert np.unravel_index(np.nanargmax(ccoeff), ccoeff.shape) == (y, x)
+
+
+def test_grey_image_and_bad_templates():
+    img = cv2.cvtColor(_scene(), cv2.COLOR_RGB2GRAY)
+    ncc = MaskedNCC(img)
+    t = img[20:40, 30:60].copy()
+    m = np.full(t.shape, 255, np.uint8)
+    ccoeff, _ = ncc(t, m)
+    assert np.allclose(ccoeff, cv2.matchTemplate(img, t, cv2.TM_CCOEFF_NORMED, mask=m), atol=2e-5, equal_nan=True)
+    with pytest.raises(ValueError, match="channels"):
+        ncc(np.zeros((5, 5, 3), np.uint8), np.ones((5, 5)))
+    with pytest.raises(ValueError, match="larger than the image"):
+        ncc(np.zeros((300, 5), np.uint8), np.ones((300, 5)))
+    with pytest.raises(ValueError, match="no pixel"):
+        ncc(t, np.zeros(t.shape, np.uint8))

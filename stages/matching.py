@@ -312,7 +312,9 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
                                     half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
                                     rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
             S = np.diag([2.0, 2.0, 1.0])
-            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]]
+            # a sector whose best score is 0 holds no evidence (its "best" placement is wherever a tie broke)
+            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]
+                        if sc > 0]
             cands += grounded
             how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
             centres: list[np.ndarray] = []

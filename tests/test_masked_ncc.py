@@ -50,3 +50,26 @@ def test_grey_image_and_bad_templates():
         ncc(np.zeros((300, 5), np.uint8), np.ones((300, 5)))
     with pytest.raises(ValueError, match="no pixel"):
         ncc(t, np.zeros(t.shape, np.uint8))
+
+
+def test_template_search_finds_a_rotated_scaled_copy():
+    """Grounding's search over rotations and scales (``stages.matching.template_search``, on these scores):
+    a textured patch pasted rotated by 30 deg and scaled 1.25 into a plain frame is found there, best first."""
+    from stages.matching import ClassicalParams, apply_homography, template_search
+
+    rng = np.random.default_rng(3)
+    tmpl = cv2.GaussianBlur((rng.random((24, 32, 3)) * 255).astype(np.uint8), (3, 3), 0)
+    mask = np.full(tmpl.shape[:2], 255, np.uint8)
+    image = cv2.GaussianBlur((rng.random((160, 200, 3)) * 60 + 100).astype(np.uint8), (7, 7), 0)
+    centre = np.array([120.0, 70.0])
+    M = cv2.getRotationMatrix2D((15.5, 11.5), 30.0, 1.25)
+    M[:, 2] += centre - np.array([15.5, 11.5])
+    warped = cv2.warpAffine(tmpl, M, image.shape[1::-1], flags=cv2.INTER_LINEAR)
+    inside = cv2.warpAffine(mask, M, image.shape[1::-1], flags=cv2.INTER_NEAREST) > 0
+    image[inside] = warped[inside]
+    found = template_search(tmpl, mask, image, ClassicalParams())
+    score, W = found[0]
+    assert score > 0.8 and all(s <= score for s, _ in found)
+    assert np.linalg.norm(apply_homography(W, np.array([[15.5, 11.5]]))[0] - centre) < 1.5
+    assert np.degrees(np.arctan2(-W[1, 0], W[0, 0])) == pytest.approx(30.0, abs=0.1)  # the 15-deg grid's 30
+    assert np.hypot(W[0, 0], W[1, 0]) == pytest.approx(1.25, abs=1e-6)

@@ -42,6 +42,9 @@ class ClassicalParams:
     candidates: int = 8  # NCC placements (best per 45-degree sector of rotation) refined by ECC
     colour_floor: float = 0.9  # un-centred colour NCC at or below this scores 0
     max_scale_ratio: float = 10.0  # a homography's largest / smallest local area scale over the region
+    # NCC grounding searches the frame at half its resolution, and at most this wide: a coarse placement
+    # needs no more (ECC then aligns at the frame's own resolution); 512 and 640 px frames: half, as always
+    grounding_max_width_px: int = 360
 
 
 @dataclass
@@ -129,6 +132,12 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
         if v[0] > sectors.get(k, (-3.0,))[0]:
             sectors[k] = v
     return sorted(sectors.values(), key=lambda x: -x[0])
+
+
+def grounding_scale(width: int, p: ClassicalParams) -> float:
+    """The factor NCC grounding scales a frame ``width`` px wide by: 0.5, or less above
+    ``2 * grounding_max_width_px`` (1408 px Aria frames: 360 / 1408)."""
+    return min(0.5, p.grounding_max_width_px / float(width))
 
 
 def _angles(p: ClassicalParams) -> np.ndarray:
@@ -278,8 +287,9 @@ def _ecc(tmpl_g, tmask, img_g, W0, p: ClassicalParams) -> tuple[np.ndarray | Non
 def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
               exclude: np.ndarray | None = None, further_view: bool = False) -> dict[str, GroupMatch]:
     """Grounding by SIFT + RANSAC homography where the region has enough matches, else by masked NCC over
-    rotations and scales (at half resolution); then dense ECC alignment of each region. ECC is kept only if
-    it stays within ``max_ecc_shift_px`` of the grounding (else the grounding stands, at its own confidence)."""
+    rotations and scales (at half resolution, at most ``grounding_max_width_px`` wide); then dense ECC alignment
+    of each region. ECC is kept only if it stays within ``max_ecc_shift_px`` of the grounding (else the
+    grounding stands, at its own confidence)."""
     import cv2
 
     if further_view:  # a further reference view shows its side upright: a narrower search of rotations
@@ -306,15 +316,16 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
             how = f"sift({n_inl} inliers)"
         if not cands or n_inl < p.strong_sift_inliers:
             # the best placements of distinct rotations, each refined by ECC: that resolves near-symmetries
-            half = lambda a: cv2.resize(a, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)  # noqa: E731
+            f = grounding_scale(image.shape[1], p)
+            half = lambda a: cv2.resize(a, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)  # noqa: E731
             tm = np.ascontiguousarray(ref[y0:y1 + 1, x0:x1 + 1])
             found = template_search(half(tm), (half(tmask) > 127).astype(np.uint8) * 255,
                                     half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
                                     rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
-            S = np.diag([2.0, 2.0, 1.0])
+            S = np.diag([1.0 / f, 1.0 / f, 1.0])
             # a sector whose best score is 0 holds no evidence (its "best" placement is wherever a tie broke)
-            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))) for sc, Wt in found[:p.candidates]
-                        if sc > 0]
+            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0)))
+                        for sc, Wt in found[:p.candidates] if sc > 0]
             cands += grounded
             how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
             centres: list[np.ndarray] = []

@@ -94,7 +94,8 @@ def _translate(x: float, y: float) -> np.ndarray:
 def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: ClassicalParams,
                     exclude: np.ndarray | None = None, rotate: bool = True) -> list[tuple[float, np.ndarray]]:
     """Masked NCC placements of ``tmpl`` (h, w, 3) in ``image`` over rotations and scales about the
-    template's centre: per rotation the best (score, W (3, 3) template px -> image px), best first.
+    template's centre: per 45-degree sector of rotation the best (score > 0, W (3, 3) template px -> image
+    px), best first.
     Placements whose centre falls on ``exclude`` (H, W) are not considered. The score is texture
     (mean-free NCC) times colour agreement (un-centred NCC of the RGB vectors, i.e. the angle between
     colours, brightness-invariant): either alone matches table or skin."""
@@ -125,11 +126,12 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
             _, mx, _, loc = cv2.minMaxLoc(r)
             if mx > best.get(a, (-3.0,))[0]:
                 best[a] = (float(mx), _translate(*loc) @ np.vstack([M, [0, 0, 1]]))
-    # the best of each 45-degree sector: an object's near-symmetries leave strong rivals there
+    # the best of each 45-degree sector: an object's near-symmetries leave strong rivals there. A sector whose
+    # best score is 0 holds no evidence (its "best" placement is wherever the arg-max broke a tie): left out
     sectors: dict[int, tuple[float, np.ndarray]] = {}
     for a, v in best.items():
         k = int(a // 45)
-        if v[0] > sectors.get(k, (-3.0,))[0]:
+        if v[0] > 0 and v[0] > sectors.get(k, (-3.0,))[0]:
             sectors[k] = v
     return sorted(sectors.values(), key=lambda x: -x[0])
 
@@ -299,6 +301,7 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
     ref_g = _gray(ref)
     sift = cv2.SIFT_create(contrastThreshold=0.02)
     pt, dt = image_features(img_g, sift, exclude)  # once per image
+    f = grounding_scale(image.shape[1], p)  # NCC grounding's scale of this frame
     out = {}
     for g in labels.groups:
         poly = labels.regions[g]
@@ -316,18 +319,16 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
             how = f"sift({n_inl} inliers)"
         if not cands or n_inl < p.strong_sift_inliers:
             # the best placements of distinct rotations, each refined by ECC: that resolves near-symmetries
-            f = grounding_scale(image.shape[1], p)
-            half = lambda a: cv2.resize(a, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)  # noqa: E731
+            down = lambda a: cv2.resize(a, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)  # noqa: E731
             tm = np.ascontiguousarray(ref[y0:y1 + 1, x0:x1 + 1])
-            found = template_search(half(tm), (half(tmask) > 127).astype(np.uint8) * 255,
-                                    half(np.ascontiguousarray(image)), p, None if exclude is None else half(exclude),
+            found = template_search(down(tm), (down(tmask) > 127).astype(np.uint8) * 255,
+                                    down(np.ascontiguousarray(image)), p, None if exclude is None else down(exclude),
                                     rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
             S = np.diag([1.0 / f, 1.0 / f, 1.0])
-            # a sector whose best score is 0 holds no evidence (its "best" placement is wherever a tie broke)
             grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0)))
-                        for sc, Wt in found[:p.candidates] if sc > 0]
+                        for sc, Wt in found[:p.candidates]]
             cands += grounded
-            how += f"{'+' if how else ''}ncc({found[0][0]:.2f})" if found else ""
+            how += f"{'+' if how else ''}ncc({found[0][0] if found else 0.0:.2f})"
             centres: list[np.ndarray] = []
             radius = p.window_factor * float(np.max(np.linalg.norm(poly - poly.mean(0), axis=1))) + 10
             for _, Wg in grounded:  # features again, only near where the object may be

@@ -69,7 +69,18 @@ def test_template_search_finds_a_rotated_scaled_copy():
     image[inside] = warped[inside]
     found = template_search(tmpl, mask, image, ClassicalParams())
     score, W = found[0]
-    assert score > 0.8 and all(s <= score for s, _ in found)
+    assert score > 0.8 and all(0 < s <= score for s, _ in found)
     assert np.linalg.norm(apply_homography(W, np.array([[15.5, 11.5]]))[0] - centre) < 1.5
     assert np.degrees(np.arctan2(-W[1, 0], W[0, 0])) == pytest.approx(30.0, abs=0.1)  # the 15-deg grid's 30
     assert np.hypot(W[0, 0], W[1, 0]) == pytest.approx(1.25, abs=1e-6)
+
+
+def test_template_search_gives_no_placement_without_evidence():
+    """Where no rotation scores above 0 (a flat frame: no mean-free score anywhere) there is no placement, not
+    one wherever an arg-max broke a tie."""
+    from stages.matching import ClassicalParams, template_search
+
+    rng = np.random.default_rng(4)
+    tmpl = cv2.GaussianBlur((rng.random((24, 32, 3)) * 255).astype(np.uint8), (3, 3), 0)
+    flat = np.full((160, 200, 3), (90, 120, 60), np.uint8)
+    assert template_search(tmpl, np.full(tmpl.shape[:2], 255, np.uint8), flat, ClassicalParams()) == []

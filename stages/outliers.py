@@ -1,7 +1,17 @@
 """``outliers`` (fan-in): reject demonstrations whose object points are implausible, by the MAD rule.
 
-For each object point n and demonstration d: the distance from the fingertip midpoint at the first grasp
-to the point. Over demonstrations, threshold_n = median_n + ``k`` * MAD_n (normal-scaled, x1.4826). A
+For each object point n and demonstration d: the distance from a reference on the human's hand to the
+point, ``reference``:
+
+- ``"first_grasp"`` (the default, the release's code): the fingertip midpoint at the first grasp. For the
+  grasped object's points this is a short, tight distance; for the other objects' points it is the layout
+  itself, and where the layouts have modes (the broom's basket left or right of its board) a correct
+  demonstration of the rarer mode is beyond the threshold.
+- ``"closest_fingertip"`` (the paper's text: "more than 1 median absolute deviation distance from the
+  closest human fingertip point"): the smallest distance from the point to either fingertip over the whole
+  demonstration, which is short for every point the hand works at, whatever the layout.
+
+Over demonstrations, threshold_n = median_n + ``k`` * MAD_n (normal-scaled, x1.4826). A
 demonstration is dropped when ``min_points`` or more of its points exceed their threshold (the release:
 k = 1, 2 points). Every rejection is listed with its reason.
 
@@ -30,11 +40,28 @@ class MadParams:
     enabled: bool = True
     # not in the paper (its datasets hold 100+ demonstrations): below this the rule keeps every demonstration
     min_demonstrations: int = 10
+    reference: str = "first_grasp"  # or "closest_fingertip" (the paper's text); see the module docstring
+
+    def __post_init__(self) -> None:
+        if self.reference not in REFERENCES:
+            raise ValueError(f"outliers.reference must be one of {REFERENCES}, got {self.reference!r}")
+
+
+REFERENCES = ("first_grasp", "closest_fingertip")
 
 
 def grasp_midpoint(actions: np.ndarray, first_grasp: int | None) -> np.ndarray:
     i = first_grasp if first_grasp is not None else len(actions) - 1
     return 0.5 * (actions[i, :3] + actions[i, 3:6])
+
+
+def hand_distances(object_points: np.ndarray, actions: np.ndarray, first_grasp: int | None,
+                   reference: str) -> np.ndarray:
+    """object_points (N, 3), actions (T, >= 6) (thumb xyz, index xyz, ...), same frame -> distances (N,), metres."""
+    if reference == "first_grasp":
+        return np.linalg.norm(object_points - grasp_midpoint(actions, first_grasp), axis=1)
+    tips = np.concatenate([actions[:, 0:3], actions[:, 3:6]])  # (2T, 3)
+    return np.linalg.norm(object_points[:, None] - tips[None], axis=2).min(1)
 
 
 def mad_reject(dist: np.ndarray, k: float, min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -50,9 +77,9 @@ def mad_reject(dist: np.ndarray, k: float, min_points: int) -> tuple[np.ndarray,
 def outliers(inputs, params: MadParams) -> dict[str, Output]:
     eids = sorted(inputs)
     names = inputs[eids[0]]["episode"].attrs["point_names"] if eids else []
-    dist = np.array([np.linalg.norm(inputs[e]["episode"]["object_points"]
-                                    - grasp_midpoint(inputs[e]["episode"]["actions"],
-                                                     inputs[e]["episode"].attrs["first_grasp"]), axis=1)
+    dist = np.array([hand_distances(np.asarray(inputs[e]["episode"]["object_points"]),
+                                    np.asarray(inputs[e]["episode"]["actions"]),
+                                    inputs[e]["episode"].attrs["first_grasp"], params.reference)
                      for e in eids]).reshape(len(eids), len(names))
     skipped = None
     if params.enabled and len(eids) >= max(params.min_demonstrations, 3):

@@ -494,3 +494,34 @@ def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
     truth = uv0[:, None] + shifts[None]
     err = np.linalg.norm(uv - truth, axis=-1)[vis]
     assert vis.mean() > 0.9 and np.median(err) < 0.1 and err.max() < 0.5
+
+
+def test_the_closest_fingertip_reference_keeps_a_rarer_layout_and_still_catches_a_misplaced_point():
+    """Two layouts: a second object 0.30 m from the grasp in 9 demonstrations and 0.55 m in 3 (the broom's
+    basket left or right of its board). The hand works at every point (passes within 1-2 cm). Measured from the
+    first grasp (the release), the 3 correct demonstrations of the rarer layout are dropped; from the closest
+    fingertip (the paper's text) none is, and a demonstration whose points lie 15 cm from where the hand
+    worked is."""
+    from stages.outliers import MadParams, hand_distances, outliers
+
+    rng = np.random.default_rng(11)
+    inputs, far = {}, {9, 10, 11}
+    for d in range(13):
+        grasp = np.array([0.0, 0.0, 0.5])
+        other = grasp + [0.55 if d in far else 0.30, 0.0, 0.0]
+        pts = np.array([grasp + [0.01, 0, 0], grasp + [0, 0.01, 0], other + [0, 0.02, 0], other + [0, -0.02, 0]])
+        pts += rng.normal(0, 0.002, pts.shape)
+        # the fingertips: at the grasp (steps 0-4), then carried over the other object (5-9)
+        path = np.r_[np.repeat(grasp[None], 5, 0), np.linspace(grasp, other, 5) + [0, 0, 0.015]]
+        if d == 12:
+            pts[2:] += [0.0, 0.15, 0.0]  # the second object matched 15 cm to the side of where the hand went
+        acts = np.c_[path, path + [0, 0.005, 0], np.ones(10)]
+        inputs[f"ep{d:04d}"] = {"episode": _Entry({"object_points": pts, "actions": acts},
+                                                  {"point_names": ["a/0", "a/1", "b/0", "b/1"], "first_grasp": 2})}
+    assert np.allclose(hand_distances(pts[:1], acts, 2, "first_grasp"), 0.01, atol=0.01)
+    dropped = {p.reference: {e for e, o in outliers.fn(inputs, p).items() if getattr(o, "drop", None)}
+               for p in (MadParams(k=3.0), MadParams(k=3.0, reference="closest_fingertip"))}
+    assert {"ep0009", "ep0010", "ep0011"} <= dropped["first_grasp"]
+    assert dropped["closest_fingertip"] == {"ep0012"}
+    with pytest.raises(ValueError, match="outliers.reference"):
+        MadParams(reference="wrist")

@@ -49,11 +49,13 @@ class _Stopped:
 
     name = "stopped"
 
-    def __init__(self, scene, keep, release=False, skip=()):
+    def __init__(self, scene, keep, release=False, skip=(), edit=None):
         from sim_eval.robot.oracle import interpolate, plan
         from sim_eval.tasks.base import Waypoint
 
         wps = plan(scene, scene.T_world_tcp())
+        if edit is not None:  # the plan changed in one respect (its waypoints -> waypoints)
+            wps = edit(wps)
         wps = [w for i, w in enumerate(wps) if i not in skip][:keep]
         if release:
             wps = wps + [Waypoint(wps[-1].T_world_tcp, False, 0.6)]
@@ -247,3 +249,121 @@ def test_dataset_figures_are_reported_on_held_out_demonstrations():
     assert "| action label error (cm) | 1.00 |" in markdown("bread", s)
     few = summarise({"ep0001": {"action_error_cm": 0.5}}, {}, 1)  # a lab's first recordings: all dev
     assert not few["figures_test"] and "none is held out" in markdown("bread", few)
+
+
+def _raised(dz, rows=range(5, 11)):
+    """An edit of the erase oracle's plan: its row start, rows and steps between rows ``dz`` higher."""
+    from sim_eval.tasks.base import Waypoint
+
+    def edit(wps):
+        out = list(wps)
+        for i in rows:
+            T = out[i].T_world_tcp.copy()
+            T[2, 3] += dz
+            out[i] = Waypoint(T, out[i].closed, out[i].duration_s)
+        return out
+    return edit
+
+
+@pytest.mark.slow
+def test_the_board_counts_as_wiped_only_when_most_ink_is_gone_and_the_board_stayed():
+    """The oracle wipes the ink (three rows, the felt pressed 8 mm); doing nothing, wiping one row only, or
+    wiping 1 cm above the board fail. The predicate on ink and boards placed by hand: 80 % wiped counts, 79 %
+    does not, nor a board pushed 5 cm."""
+    from geometry.se3 import make_T
+    from sim_eval.robot.actors import NoopActor, OracleActor
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+    from sim_eval.tasks.erase import INK, INK_Z, N_INK, WIPED_Z
+
+    r = _run("erase", lambda s: OracleActor(s, 10.0))
+    assert r["success"], r["reason"]
+    r = _run("erase", lambda s: NoopActor(s, 10.0))
+    assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
+    r = _run("erase", lambda s: _Stopped(s, 99, skip=(7, 8, 9, 10)))  # the first row, then the eraser put back
+    assert not r["success"] and r["phase"] == "lifted, the board not wiped", r["reason"]
+    assert 20 <= int(r["reason"].split(" %")[0]) < 80, r["reason"]
+    r = _run("erase", lambda s: _Stopped(s, 99, edit=_raised(0.008 + 0.010)))
+    assert not r["success"] and r["reason"].startswith("0 % of the ink wiped"), r["reason"]
+
+    task = get_task("erase")
+    layout = make_scene("erase", 1, EvalParams(split="dev")).layout
+
+    def state(n_wiped, board_shift=0.0):
+        poses = dict(layout.poses)
+        for k, n in enumerate(INK):
+            if k < n_wiped:
+                poses[n] = poses[n] @ make_T(np.eye(3), [0.0, 0.0, WIPED_Z - INK_Z])
+        if board_shift:
+            poses = {n: make_T(np.eye(3), [board_shift, 0.0, 0.0]) @ T if n == "board" or n in INK else T
+                     for n, T in poses.items()}
+        return WorldState(poses)
+
+    assert not task.success(layout, state(0))[0]
+    need = int(np.ceil(0.8 * N_INK))
+    assert task.success(layout, state(need))[0] and not task.success(layout, state(need - 1))[0]
+    assert task.success(layout, state(N_INK, 0.045))[0]
+    ok, why = task.success(layout, state(N_INK, 0.05))
+    assert not ok and "pushed" in why, why
+
+
+def test_the_recorded_eraser_wipes_what_its_pressed_pad_passes_whatever_order_times_are_asked():
+    """The recording world's rule: no ink goes before the pad is down on the board, every demonstration ends
+    wiped, a part of the ink is gone after the first row, and the ink at a time does not depend on which times
+    were asked before."""
+    from sim_eval.recorder.demo import Demonstrator
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+    from sim_eval.tasks.erase import INK
+
+    task = get_task("erase")
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        layout = task.sample_layout(rng, 0.76)
+        demo = Demonstrator(task, layout, rng, 0.5)
+        t_row = demo.times[7]  # keyframe 7 (0 the rest at the start): the first row, from times[7] to times[8]
+        before = demo.state(t_row - 0.3).poses
+        assert all(np.allclose(before[n], layout.poses[n]) for n in INK)
+        fin = demo.final_state()
+        ok, why = task.success(layout, WorldState(fin.poses, fin.joints))
+        assert ok, why
+        t = t_row + 0.61 * (demo.times[8] - t_row)  # part way along the first row, off the rule's grid
+        mid_after = demo.state(t).poses
+        rng2 = np.random.default_rng(seed)
+        task.sample_layout(rng2, 0.76)
+        fresh = Demonstrator(task, layout, rng2, 0.5)
+        for x in np.linspace(0.0, t, 7):
+            walked = fresh.state(float(x)).poses
+        wiped = [n for n in INK if not np.allclose(mid_after[n], layout.poses[n])]
+        assert 0 < len(wiped) < len(INK)  # part way: some wiped, not yet all
+        for n in INK:
+            np.testing.assert_allclose(walked[n], mid_after[n], atol=1e-12)
+
+
+def test_ink_fixed_on_the_board_moves_with_it_and_touches_nothing():
+    """``ObjectSpec.parent``: in the robot scene each ink cell is a body nested in the whiteboard's (no joint of
+    its own) whose geoms never collide: the board slid and turned carries every cell, and none is in contact."""
+    import mujoco
+
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks.erase import INK
+
+    s = make_scene("erase", 0, EvalParams(split="dev"))
+    m, d = s.model, s.data
+    ids = [m.body(n).id for n in INK]
+    assert all(m.body_jntnum[b] == 0 and m.body_parentid[b] == m.body("board").id for b in ids)
+    assert all(m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0 for b in ids for g in range(m.ngeom)
+               if m.geom_bodyid[g] == b)
+    before = {n: s.object_poses()[n] for n in ("board", *INK)}
+    adr = m.jnt_qposadr[m.joint("board_free").id]
+    d.qpos[adr:adr + 3] += [0.05, -0.02, 0.0]
+    d.qpos[adr + 3:adr + 7] = [np.cos(0.1), 0.0, 0.0, np.sin(0.1)]
+    mujoco.mj_forward(m, d)
+    after = s.object_poses()
+    T_move = after["board"] @ np.linalg.inv(before["board"])
+    for n in INK:
+        np.testing.assert_allclose(after[n], T_move @ before[n], atol=1e-9)
+    for _ in range(50):
+        s.step()
+    assert not any(int(m.geom_bodyid[c.geom1]) in ids or int(m.geom_bodyid[c.geom2]) in ids for c in d.contact[:d.ncon])

@@ -77,6 +77,8 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     elif R_prev is not None and np.trace(R_prev.T @ R) < np.trace(R_prev.T @ (R @ np.diag([-1.0, -1.0, 1.0]))):
         R = R @ np.diag([-1.0, -1.0, 1.0])  # the same grasp, the closing axis reversed
     p = mid + spec.pad_offset_m * z
+    if action_base[6] > 0:
+        p[2] -= spec.press_m
     p[2] = max(p[2], table_z + spec.min_height_m)
     return se3.make_T(R, p), bool(action_base[6] > 0)
 
@@ -201,8 +203,6 @@ class Controller:
         self.closed = False
 
     def step(self, T_world_tcp: np.ndarray, closed: bool) -> None:
-        import mujoco
-
         s = self.scene
         q_new, self.ik_error_m = self.ik.solve(T_world_tcp, self.q_cmd, full_q=s.data.qpos.copy())
         q_old = self.q_cmd
@@ -210,12 +210,12 @@ class Controller:
             a = (k + 1) / self.n_sub
             s.data.ctrl[s.arm_act] = (1 - a) * q_old + a * q_new
             s.data.ctrl[s.finger_act] = FINGER_CLOSED_CMD if self.closed else FINGER_MAX
-            mujoco.mj_step(s.model, s.data)
+            s.step()
         self.q_cmd = q_new
         if closed != self.closed:  # then a blocking gripper action, as on a real arm: the arm held meanwhile
             s.data.ctrl[s.finger_act] = FINGER_CLOSED_CMD if closed else FINGER_MAX
             for _ in range(int(round(self.p.gripper_wait_s / s.model.opt.timestep))):
-                mujoco.mj_step(s.model, s.data)
+                s.step()
             self.closed = closed
 
 

@@ -167,7 +167,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     ctrl = Controller(scene, p.control)
     a_world = start_pose(scene, ctrl)
     for _ in range(int(0.3 / scene.model.opt.timestep)):
-        mujoco.mj_step(scene.model, scene.data)
+        scene.step()
     obs = observe(scene, a_world, p, labels_file)
     T_world_cam_true = scene.T_world_phone
     T_world_cam_est = scene.T_world_base @ obs.T_base_cam
@@ -228,7 +228,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             renderer.update_scene(scene.data, camera="phone")
             frames.append(renderer.render().copy())
     for _ in range(int(p.settle_s / scene.model.opt.timestep)):
-        mujoco.mj_step(scene.model, scene.data)
+        scene.step()
     ok, reason = scene.success(gripper_closed=ctrl.closed)
     if failed:
         phase = "perception failed (the arm stayed still)"

@@ -80,14 +80,24 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
         tag_geoms.append(g)
         assets[f"aruco{i}.png"] = marker_png(i)
     bodies = []
+    nested: dict[str, str] = {}  # parent -> the bodies fixed on it (``ObjectSpec.parent``), in its frame
+    for o in task.objects:
+        if o.parent is not None:
+            T_rel = np.linalg.inv(layout.poses[o.parent]) @ layout.poses[o.name]
+            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, 'contype="0" conaffinity="0" density="0"')
+                            for i, g in enumerate(o.geoms))
+            nested[o.parent] = nested.get(o.parent, "") + f'<body name="{o.name}" {pose_attr(T_rel)}>{geoms}</body>'
     for o in task.objects:
         T = layout.poses[o.name]
+        inner = nested.get(o.name, "")
+        if o.parent is not None:
+            continue
         if o.movable:
             # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
             geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" '
                                      + (g.contact or 'friction="1.0 0.01 0.002" condim="6"'))
                             for i, g in enumerate(o.geoms))
-            bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}</body>')
+            bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}{inner}</body>')
         else:
             geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials) for i, g in enumerate(o.geoms))
             parts = ""
@@ -101,7 +111,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                           f'frictionloss="{part.frictionloss}" armature="{part.armature}" stiffness="{part.stiffness}" '
                           f'springref="{part.springref}" solreffriction="{part.solreffriction[0]} {part.solreffriction[1]}"/>'
                           f'{pg}</body>')
-            bodies.append(f'<body name="{o.name}" {pose_attr(T)}>{geoms}{parts}</body>')
+            bodies.append(f'<body name="{o.name}" {pose_attr(T)}>{geoms}{parts}{inner}</body>')
     occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
     occupied += [(x, y, 0.06) for x, y in TAG_XY.values()]
     for o in task.objects:  # what an object keeps clear (an oven's body, its door's sweep in front of it)
@@ -136,6 +146,7 @@ class RobotScene:
     T_world_base: np.ndarray
     T_world_phone: np.ndarray  # the truth (the evaluator uses the ArUco estimate)
     seed: int = 0
+    task_state: dict = field(default_factory=dict)  # what ``Task.robot_step`` keeps between steps
 
     @classmethod
     def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
@@ -163,6 +174,13 @@ class RobotScene:
         self.data.ctrl[self.arm_act] = q_arm
         self.data.ctrl[self.finger_act] = FINGER_MAX
         mujoco.mj_forward(self.model, self.data)
+
+    def step(self) -> None:
+        """One physics step, then the task's own update (``Task.robot_step``)."""
+        import mujoco
+
+        mujoco.mj_step(self.model, self.data)
+        self.task.robot_step(self)
 
     def object_poses(self) -> dict[str, np.ndarray]:
         """name -> T_world_object of every task object, now."""

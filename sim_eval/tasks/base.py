@@ -79,6 +79,10 @@ class ObjectSpec:
     radius: float = 0.08  # footprint radius for placement
     density: float = 500.0  # kg/m^3 of a movable object's geoms
     keep_clear: tuple[tuple[float, float, float], ...] = ()  # (x, y, r), object frame: no distractor there
+    # an object fixed on another (ink on a whiteboard): in the robot scene its body is nested in that object's
+    # body (it moves with it, no joint of its own) and its geoms never collide; the recording world places it
+    # as any object (a task's ``push`` rule may move it)
+    parent: str | None = None
 
     def part(self, name: str) -> JointPart:
         return next(p for p in self.parts if p.name == name)
@@ -138,6 +142,9 @@ class GraspSpec:
     yaw_source: str = "first_closed"
     pad_offset_m: float = 0.0  # the TCP sits this far past the fingertips' midpoint along the approach
     min_height_m: float = 0.003  # the TCP (the pads' tips) never goes lower above the table
+    # while the gripper is closed the TCP is commanded this much lower: a position-controlled arm presses a held
+    # tool onto a surface by aiming past it (a person's push is not in their fingertip positions); 0: no press
+    press_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -195,6 +202,11 @@ class Task:
         return pushed
 
     # ------------------------------------------------------------------ the robot
+    def robot_step(self, scene: Any) -> None:
+        """Called after every physics step of the robot scene (``sim_eval.robot.scene.RobotScene.step``): a
+        task whose state is more than rigid poses and joints (ink wiped by a pad's pressure) updates it here.
+        The default does nothing."""
+
     def oracle_plan(self, layout: Layout, T_world_tcp0: np.ndarray) -> list[Waypoint]:
         raise NotImplementedError(f"no oracle for task {self.name!r}")
 

@@ -184,7 +184,7 @@ def test_demonstrator_pinch_turn_matches_the_hand_model():
     assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0
 
 
-@pytest.mark.parametrize("task_name", ["bread", "oven", "fruit", "book", "broom"])
+@pytest.mark.parametrize("task_name", ["bread", "oven", "fruit", "book", "broom", "erase"])
 def test_the_gripper_label_closes_where_the_human_grasps(task_name):
     """The scripted hand arrives open and closes on the object with its grip centred: the label's first closed
     frame has the tips' midpoint within 1 cm of the grasp point (a label closing in mid-air, or a pinch

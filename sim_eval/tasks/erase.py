@@ -163,6 +163,10 @@ class Erase(Task):
     label_groups = {"eraser": [f"eraser/{k}" for k in ERASER.keypoints],
                     "board": [f"board/{k}" for k in BOARD.keypoints]}
     part_outlines = {"eraser": ("eraser", _eraser_outline), "board": ("board", _board_outline)}
+    # the eraser's top is 14 x 6 cm (~12 px deep at 512 px) and the board on one side or the other of it changes
+    # what surrounds it: a further view of it from another side, as for the broom's head
+    extra_views = (("eraser",), 1)
+    extra_view_spread_deg = 20.0
     pushed_objects = INK
     paper = {"vision": 0, "affordance": 0, "no_augmentation": 0, "mono_depth": 0, "egozero": 11, "privileged": None}
 

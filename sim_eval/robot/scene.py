@@ -66,6 +66,28 @@ def tag_poses_base(task: str, table_height: float) -> dict[int, np.ndarray]:
     return {i: T_base_world @ se3.make_T(np.eye(3), [x, y, table_height + 0.0006]) for i, (x, y) in TAG_XY.items()}
 
 
+def joint_name(obj: str, part) -> str:
+    """The robot scene's name of a part's joint: ``<object>_<part>_hinge`` (or ``_slide``)."""
+    return f"{obj}_{part.name}_{part.kind}"
+
+
+def _part_xml(obj: str, part, materials: dict[str, str], contact=None) -> str:
+    """A jointed part's body (``JointPart``) inside its object's; ``contact``: geom -> contact attributes
+    (a movable object's parts), else none."""
+    if part.kind not in ("hinge", "slide"):
+        raise ValueError(f"part {obj}/{part.name}: kind must be 'hinge' or 'slide', got {part.kind!r}")
+    pg = "".join(geom_xml(g, f"{obj}_{part.name}_g{i}", materials,
+                          f'density="{part.density}"' + (" " + contact(g) if contact else ""))
+                 for i, g in enumerate(part.geoms))
+    xyz = " ".join(str(v) for v in part.origin)
+    return (f'<body name="{obj}_{part.name}" pos="{xyz}">'
+            f'<joint name="{joint_name(obj, part)}" type="{part.kind}" axis="{" ".join(f"{v:g}" for v in part.axis)}" '
+            f'range="{part.range[0]:g} {part.range[1]:g}" damping="{part.damping}" '
+            f'frictionloss="{part.frictionloss}" armature="{part.armature}" stiffness="{part.stiffness}" '
+            f'springref="{part.springref}" solreffriction="{part.solreffriction[0]} {part.solreffriction[1]}"/>'
+            f'{pg}</body>')
+
+
 def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> tuple[str, dict[str, bytes]]:
     """MJCF text of the robot scene and its assets (textures, tag images)."""
     rng = np.random.default_rng(seed)
@@ -94,23 +116,14 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
             continue
         if o.movable:
             # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
-            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" '
-                                     + (g.contact or 'friction="1.0 0.01 0.002" condim="6"'))
+            contact = lambda g: g.contact or 'friction="1.0 0.01 0.002" condim="6"'  # noqa: E731
+            geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials, f'density="{o.density}" ' + contact(g))
                             for i, g in enumerate(o.geoms))
-            bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}{inner}</body>')
+            parts = "".join(_part_xml(o.name, part, materials, contact) for part in o.parts)
+            bodies.append(f'<body name="{o.name}" {pose_attr(T)}><freejoint name="{o.name}_free"/>{geoms}{parts}{inner}</body>')
         else:
             geoms = "".join(geom_xml(g, f"{o.name}_g{i}", materials) for i, g in enumerate(o.geoms))
-            parts = ""
-            for part in o.parts:
-                pg = "".join(geom_xml(g, f"{o.name}_{part.name}_g{i}", materials, f'density="{part.density}"')
-                             for i, g in enumerate(part.geoms))
-                xyz = " ".join(str(v) for v in part.origin)
-                parts += (f'<body name="{o.name}_{part.name}" pos="{xyz}">'
-                          f'<joint name="{o.name}_{part.name}_hinge" type="hinge" axis="{" ".join(f"{v:g}" for v in part.axis)}" '
-                          f'range="{part.range[0]:g} {part.range[1]:g}" damping="{part.damping}" '
-                          f'frictionloss="{part.frictionloss}" armature="{part.armature}" stiffness="{part.stiffness}" '
-                          f'springref="{part.springref}" solreffriction="{part.solreffriction[0]} {part.solreffriction[1]}"/>'
-                          f'{pg}</body>')
+            parts = "".join(_part_xml(o.name, part, materials) for part in o.parts)
             bodies.append(f'<body name="{o.name}" {pose_attr(T)}>{geoms}{parts}{inner}</body>')
     occupied = [(T[0, 3], T[1, 3], 0.13) for T in layout.poses.values()] + [(bx + 0.1, by, 0.25)]
     occupied += [(x, y, 0.06) for x, y in TAG_XY.values()]
@@ -191,11 +204,13 @@ class RobotScene:
         return out
 
     def joint_angles(self) -> dict[str, float]:
-        """``object/part`` -> hinge angle (rad) of every jointed part, now."""
+        """``object/part`` -> joint position of every jointed part, now: a hinge's angle (rad), a slide's
+        travel (m)."""
         out = {}
-        for name in self.task.joint_names():
-            j = self.model.joint(name.replace("/", "_") + "_hinge")
-            out[name] = float(self.data.qpos[self.model.jnt_qposadr[j.id]])
+        for o in self.task.objects:
+            for part in o.parts:
+                j = self.model.joint(joint_name(o.name, part))
+                out[f"{o.name}/{part.name}"] = float(self.data.qpos[self.model.jnt_qposadr[j.id]])
         return out
 
     def world_state(self) -> WorldState:

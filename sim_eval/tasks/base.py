@@ -45,9 +45,10 @@ class JointPart:
     """A part of an object on a hinge (a door, a lid): its own body, keypoints and sites in the part frame.
 
     Part frame: origin on the hinge line at ``origin`` (object frame); at angle 0 its axes are the object's;
-    the part turns by the angle about ``axis``. Physics (the robot scene): ``damping``, ``frictionloss``,
+    the part turns by the angle about ``axis``; a ``kind="slide"`` part (a sprung pad) moves along ``axis``
+    by the joint's position (metres) instead. Physics (the robot scene): ``damping``, ``frictionloss``,
     ``armature``, a spring (``stiffness``, ``springref``) and the friction's stiffness (``solreffriction``) of
-    the hinge, ``density`` of its geoms."""
+    the joint, ``density`` of its geoms (and a part of a movable object: each geom's ``contact``)."""
 
     name: str
     geoms: tuple[Geom, ...]
@@ -63,8 +64,11 @@ class JointPart:
     stiffness: float = 0.0  # a spring about the hinge (N m / rad) towards ``springref`` (rad)
     springref: float = 0.0
     solreffriction: tuple[float, float] = (0.02, 1.0)  # the friction constraint's time constant and damping ratio
+    kind: str = "hinge"  # or "slide" (stiffness then in N/m, springref and range in metres)
 
     def T_object_part(self, angle: float) -> np.ndarray:
+        if self.kind == "slide":
+            return make_T(np.eye(3), np.asarray(self.origin) + angle * np.asarray(self.axis, float))
         return make_T(axis_rotation(self.axis, angle), self.origin)
 
 

@@ -14,8 +14,8 @@ board's frame, each its own object fixed on the board (``ObjectSpec.parent``). A
 board, out of sight, so that both worlds say what is wiped by poses alone. In the recording world (kinematic)
 a cell is wiped when the pad passes over its centre within 2 mm of the board (``Erase.push``); in the robot
 scene, when the pad covers its centre while the pad and the board press on each other with more than
-``WIPE_FORCE_N`` (``Erase.robot_step``, MuJoCo's contact forces). The felt is a compliant contact (1500 N/m
-over about a centimetre): a position-controlled arm presses by commanding the held eraser below the surface
+``WIPE_FORCE_N`` (``Erase.robot_step``, MuJoCo's contact forces). The felt pad rides on a sprung slide (1500
+N/m over a centimetre): a position-controlled arm presses by commanding the held eraser below the surface
 (``GraspSpec.press_m``), as the pad offset is a retargeting constant; the board is a free body (1 kg,
 friction 0.4) that a hard push slides.
 
@@ -32,27 +32,35 @@ from geometry.se3 import make_T
 
 from sim_eval.world.textures import blobs
 
-from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
+from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, JointPart, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
                    aligned_yaw, approach_yaw, down_rotation, pose2d, yaw_nearest, yaw_of)
 
 # the whiteboard: 32 x 40 x 1.2 cm (x away from the person), 1 kg
 BOARD_HX, BOARD_HY, BOARD_T = 0.16, 0.20, 0.012
 BOARD_KG = 1.0
-# the eraser: a 14 x 6 cm felt pad, 1 cm thick, under a 3 cm block (0.1 kg); the pinch at the block's mid-height
-# leaves the fingertips 1.5 cm above the pad's bottom
+# the eraser: a 14 x 6 cm felt pad, 1 cm thick, under a 3.5 cm block (0.1 kg), taken across the block's upper
+# part: a person's tips' midpoint lies up to 1 cm below the pinch, and with the pinch at the block's middle the
+# fingertips then reached the board under the press (the human fingertips' replay wiped 72 % in 4 of 5 `dev`
+# scenes, the fingers bearing what the felt should)
 PAD_HX, PAD_HY, PAD_H = 0.070, 0.030, 0.010
-BLOCK_H = 0.030
+BLOCK_H = 0.035
 ERASER_TOP = PAD_H + BLOCK_H
-GRIP_LOCAL = np.array([0.0, 0.0, PAD_H + 0.5 * BLOCK_H])  # the pinch: across the block, at its mid-height
-# the felt: a stiffness of 1500 N/m (a direct solref) that gives about a centimetre
-PAD_CONTACT = 'friction="0.35 0.005 0.0001" condim="3" solref="-1500 -30" solimp="0.95 0.99 0.001"'
+GRIP_LOCAL = np.array([0.0, 0.0, PAD_H + 0.7 * BLOCK_H])  # the pinch: across the block, 7/10 of its height up
+# the felt pad on a sprung slide (1500 N/m over 1 cm, as a spring-backed pad): a contact's own softness in MuJoCo
+# is far from linear (measured: 0.1-0.9 mm of give from 0 to 20 N with a 1500 N/m direct solref), and a held pad
+# that stiff lost its contact as the arm drifted a millimetre along a row (12 N -> 0 over 2 rows)
+PAD_CONTACT = 'friction="0.35 0.005 0.0001" condim="3"'
+PAD_TRAVEL_M, PAD_STIFFNESS = 0.010, 1500.0
 WIPE_FORCE_N = 0.5  # pad-board normal force above which the pad wipes what it covers (robot scene)
 WIPE_HEIGHT_M = 0.002  # the recording world: the pad's bottom within this of the board's top
 SUCCESS_FRACTION = 0.8
 MAX_BOARD_SHIFT_M = 0.05
 
-# the ink: three wavy lines of 1.2 cm cells across the board's middle (x within 9 cm, y within 11 cm)
+# the ink: three wavy lines of 1.2 cm cells across the board's middle (x within 9.5 cm, y within 11 cm), the
+# outer lines 8.5 cm from the middle: two rows of the 14 cm pad 7 cm apart leave one of them (wiping the far
+# two rows only measured 81 % with the lines 7 cm apart)
 INK_CELL = 0.012
+INK_LINES_X = (0.085, 0.0, -0.085)
 ROWS_X = (0.07, 0.0, -0.07)  # where the person wipes (board frame x), far row first
 
 
@@ -60,7 +68,7 @@ def _ink_cells() -> np.ndarray:
     """(K, 2) board-frame (x, y) of the inked cells' centres, on a 1.2 cm grid, from three fixed lines."""
     g = np.random.default_rng(21)
     cells = set()
-    for x0 in ROWS_X:
+    for x0 in INK_LINES_X:
         phase, amp, period = g.uniform(0, 2 * np.pi), g.uniform(0.006, 0.010), g.uniform(0.04, 0.06)
         y = np.linspace(-0.105, 0.105, 400)
         x = x0 + amp * np.sin(2 * np.pi * y / period + phase)
@@ -78,14 +86,18 @@ INK_SPECS = tuple(
                {}, movable=False, radius=0.006, parent="board")
     for n in INK)
 
+PAD = JointPart(
+    "pad", (Geom("box", (PAD_HX, PAD_HY, PAD_H / 2), (0, 0, -PAD_H / 2), rgba=(0.35, 0.35, 0.40, 1.0),
+                 contact=PAD_CONTACT),),
+    origin=(0.0, 0.0, PAD_H), axis=(0.0, 0.0, 1.0), range=(0.0, PAD_TRAVEL_M), kind="slide",
+    density=300.0, damping=5.0, frictionloss=0.0, armature=0.001, stiffness=PAD_STIFFNESS, springref=0.0)
 ERASER = ObjectSpec(
     "eraser", "a whiteboard eraser",
-    (Geom("box", (PAD_HX, PAD_HY, PAD_H / 2), (0, 0, PAD_H / 2), rgba=(0.35, 0.35, 0.40, 1.0), contact=PAD_CONTACT),
-     Geom("box", (PAD_HX, PAD_HY, BLOCK_H / 2), (0, 0, PAD_H + BLOCK_H / 2), texture="eraser")),
+    (Geom("box", (PAD_HX, PAD_HY, BLOCK_H / 2), (0, 0, PAD_H + BLOCK_H / 2), texture="eraser"),),
     # on its top (what the head camera sees), inset 2-3 cm from the ends and 1.5 cm from the sides, and its middle
     {"top_fl": (0.045, -0.015, ERASER_TOP), "top_fr": (0.045, 0.015, ERASER_TOP),
      "top_bl": (-0.045, -0.015, ERASER_TOP), "top_br": (-0.045, 0.015, ERASER_TOP), "top_c": (0.0, 0.0, ERASER_TOP)},
-    radius=0.08, density=0.1 / (4 * PAD_HX * PAD_HY * ERASER_TOP),
+    parts=(PAD,), radius=0.08, density=0.1 / (4 * PAD_HX * PAD_HY * BLOCK_H),
 )
 BOARD = ObjectSpec(
     "board", "a whiteboard",
@@ -253,7 +265,7 @@ class Erase(Task):
         st = scene.task_state
         if "pad" not in st:
             m = scene.model
-            st.update(pad=m.geom("eraser_g0").id, board=m.geom("board_g0").id, k=0,
+            st.update(pad=m.geom("eraser_pad_g0").id, board=m.geom("board_g0").id, k=0,
                       ink=np.array([m.body(n).id for n in INK]), wiped=np.zeros(N_INK, bool),
                       eraser=m.body("eraser").id, f=np.zeros(6))
         st["k"] += 1

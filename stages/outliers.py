@@ -31,6 +31,7 @@ import numpy as np
 from pipeline.stage import TASK_LEVEL, Output, stage
 
 MAD_TO_SIGMA = 1.4826
+REFERENCES = ("first_grasp", "closest_fingertip")
 
 
 @dataclass(frozen=True)
@@ -45,9 +46,6 @@ class MadParams:
     def __post_init__(self) -> None:
         if self.reference not in REFERENCES:
             raise ValueError(f"outliers.reference must be one of {REFERENCES}, got {self.reference!r}")
-
-
-REFERENCES = ("first_grasp", "closest_fingertip")
 
 
 def grasp_midpoint(actions: np.ndarray, first_grasp: int | None) -> np.ndarray:

@@ -267,8 +267,8 @@ def _raised(dz, rows=range(5, 11)):
 
 @pytest.mark.slow
 def test_the_board_counts_as_wiped_only_when_most_ink_is_gone_and_the_board_stayed():
-    """The oracle wipes the ink (three rows, the felt pressed 8 mm); doing nothing, wiping one row only, or
-    wiping 1 cm above the board fail. The predicate on ink and boards placed by hand: 80 % wiped counts, 79 %
+    """The oracle wipes the ink (three rows, the felt pressed 8 mm); doing nothing, wiping one row or two only,
+    or wiping 1 cm above the board fail. The predicate on ink and boards placed by hand: 80 % wiped counts, 79 %
     does not, nor a board pushed 5 cm."""
     from geometry.se3 import make_T
     from sim_eval.robot.actors import NoopActor, OracleActor
@@ -284,6 +284,8 @@ def test_the_board_counts_as_wiped_only_when_most_ink_is_gone_and_the_board_stay
     r = _run("erase", lambda s: _Stopped(s, 99, skip=(7, 8, 9, 10)))  # the first row, then the eraser put back
     assert not r["success"] and r["phase"] == "lifted, the board not wiped", r["reason"]
     assert 20 <= int(r["reason"].split(" %")[0]) < 80, r["reason"]
+    r = _run("erase", lambda s: _Stopped(s, 99, skip=(9, 10)))  # the first two rows of three
+    assert not r["success"] and r["phase"] == "lifted, the board not wiped", r["reason"]
     r = _run("erase", lambda s: _Stopped(s, 99, edit=_raised(0.008 + 0.010)))
     assert not r["success"] and r["reason"].startswith("0 % of the ink wiped"), r["reason"]
 

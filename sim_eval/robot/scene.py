@@ -110,10 +110,9 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                             for i, g in enumerate(o.geoms))
             nested[o.parent] = nested.get(o.parent, "") + f'<body name="{o.name}" {pose_attr(T_rel)}>{geoms}</body>'
     for o in task.objects:
-        T = layout.poses[o.name]
-        inner = nested.get(o.name, "")
         if o.parent is not None:
             continue
+        T, inner = layout.poses[o.name], nested.get(o.name, "")
         if o.movable:
             # condim 6: rolling friction too, so a fruit at rest does not roll off on its own
             contact = lambda g: g.contact or 'friction="1.0 0.01 0.002" condim="6"'  # noqa: E731

@@ -358,6 +358,21 @@ def pick_place_waypoints(grasp: np.ndarray, R: np.ndarray, place: np.ndarray, li
             Waypoint(T(place), True, 0.8), Waypoint(T(place), False, 0.5), Waypoint(T(place + 0.12 * up), False, 0.8)]
 
 
+def tool_use_waypoints(grasp: np.ndarray, R: np.ndarray, path: list[np.ndarray], durations: list[float],
+                       put_down: np.ndarray | None = None, lift: float = 0.08) -> list[Waypoint]:
+    """The oracle's use of a carried tool (a broom's stroke, an eraser's rows): above the grasp, down, close,
+    lift, over the path's start, down to it, along the path (``durations[k - 1]`` s to ``path[k]``), lift, back
+    over the grasp, down to ``put_down`` (default: the grasp), open, up. TCP positions (3,) world."""
+    T = lambda p: make_T(R, p)  # noqa: E731
+    up = np.array([0.0, 0.0, lift])
+    down = grasp if put_down is None else put_down
+    return ([Waypoint(T(grasp + [0, 0, 0.10]), False, 1.5), Waypoint(T(grasp), False, 1.0), Waypoint(T(grasp), True, 0.6),
+             Waypoint(T(grasp + up), True, 1.0), Waypoint(T(path[0] + up), True, 1.5), Waypoint(T(path[0]), True, 0.8)]
+            + [Waypoint(T(q), True, d) for q, d in zip(path[1:], durations)]
+            + [Waypoint(T(path[-1] + up), True, 0.6), Waypoint(T(grasp + up), True, 1.5), Waypoint(T(down), True, 0.8),
+               Waypoint(T(down), False, 0.5), Waypoint(T(grasp + [0, 0, 0.12]), False, 0.8)])
+
+
 def box_top_outline(spec: ObjectSpec) -> list[tuple[float, float, float]]:
     """The four corners of the top face of an object's first geom (a box), object frame."""
     g = spec.geoms[0]

@@ -25,8 +25,8 @@ from geometry.se3 import make_T
 
 from sim_eval.world.textures import blobs
 
-from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
-                   aligned_yaw, approach_yaw, down_rotation, pose2d, yaw_nearest, yaw_of)
+from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, Keyframe, Layout, ObjectSpec, Task, WorldState, aligned_yaw,
+                   approach_yaw, down_rotation, pose2d, tool_use_waypoints, yaw_nearest, yaw_of)
 
 # the broom's head: bristles 6.6 x 19.6 x 1.8 cm under a 7 x 20 x 2.2 cm block (its top projects to 560-1030 px^2
 # at 512 px on 10 dev recordings' first frames; the first design's 6 x 16 cm, 380-710); a 13 cm handle of 2.2 cm diameter rising at
@@ -261,13 +261,7 @@ class Broom(Task):
         g = lambda T: T[:3, :3] @ GRIP_LOCAL + T[:3, 3] + drop  # noqa: E731 - the TCP when the broom is at T
         grasp = g(Tk)
         T0, T1 = self.stroke(layout, 0.0, 0.003)
-        s0, s1 = g(T0), g(T1)
-        up = np.array([0.0, 0.0, 0.08])
-        W = lambda p, closed, d: Waypoint(make_T(R, p), closed, d)  # noqa: E731
-        return [W(grasp + [0, 0, 0.10], False, 1.5), W(grasp, False, 1.0), W(grasp, True, 0.6),
-                W(grasp + up, True, 1.0), W(s0 + up, True, 1.5), W(s0, True, 0.8), W(s1, True, 2.0),
-                W(s1 + up, True, 0.6), W(grasp + up, True, 1.5), W(grasp + [0, 0, 0.004], True, 0.8),
-                W(grasp + [0, 0, 0.004], False, 0.5), W(grasp + [0, 0, 0.12], False, 0.8)]
+        return tool_use_waypoints(grasp, R, [g(T0), g(T1)], [2.0], put_down=grasp + [0, 0, 0.004])
 
     def failure_phase(self, ever_closed, rise_m, joint_max):
         if not ever_closed:

@@ -32,8 +32,8 @@ from geometry.se3 import make_T
 
 from sim_eval.world.textures import blobs
 
-from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, JointPart, Keyframe, Layout, ObjectSpec, Task, Waypoint, WorldState,
-                   aligned_yaw, approach_yaw, down_rotation, pose2d, yaw_nearest, yaw_of)
+from .base import (PREGRASP_CLOSURE, Geom, GraspSpec, JointPart, Keyframe, Layout, ObjectSpec, Task, WorldState,
+                   aligned_yaw, approach_yaw, down_rotation, pose2d, tool_use_waypoints, yaw_nearest, yaw_of)
 
 # the whiteboard: 32 x 40 x 1.2 cm (x away from the person), 1 kg
 BOARD_HX, BOARD_HY, BOARD_T = 0.16, 0.20, 0.012
@@ -248,13 +248,14 @@ class Erase(Task):
         Tb = layout.poses["board"]
         if T[2, 3] > Tb[2, 3] + BOARD_T + WIPE_HEIGHT_M:
             return pushed
-        names = [n for n, Tc in pushed.items() if (np.linalg.inv(Tb) @ Tc)[2, 3] > BOARD_T - 0.002]
-        if not names:
+        names = list(pushed)
+        p_world = np.array([pushed[n][:3, 3] for n in names])
+        under = (board_frame(Tb, p_world)[:, 2] > BOARD_T - 0.002) & _under_pad(T, p_world)  # not yet wiped
+        if not under.any():
             return pushed
-        under = _under_pad(T, np.array([pushed[n][:3, 3] for n in names]))
         out = dict(pushed)
-        for n in np.array(names)[under]:
-            out[n] = pushed[n] @ make_T(np.eye(3), [0.0, 0.0, WIPED_Z - INK_Z])
+        for i in np.nonzero(under)[0]:
+            out[names[i]] = pushed[names[i]] @ make_T(np.eye(3), [0.0, 0.0, WIPED_Z - INK_Z])
         return out
 
     def robot_step(self, scene) -> None:
@@ -311,14 +312,8 @@ class Erase(Task):
         off = Te[:3, :3] @ GRIP_LOCAL + drop  # the TCP relative to the eraser's origin
         grasp = Te[:3, 3] + off
         path = [p + off for p in self.wipe_path(layout, ROWS_X, self.grasp.press_m)]
-        up = np.array([0.0, 0.0, 0.08])
-        W = lambda p, closed, d: Waypoint(make_T(R, p), closed, d)  # noqa: E731
-        plan = [W(grasp + [0, 0, 0.10], False, 1.5), W(grasp, False, 1.0), W(grasp, True, 0.6),
-                W(grasp + up, True, 1.0), W(path[0] + up, True, 1.5), W(path[0], True, 0.8)]
-        plan += [W(p, True, 1.6 if k % 2 == 1 else 0.6) for k, p in enumerate(path) if k > 0]
-        plan += [W(path[-1] + up, True, 0.6), W(grasp + up, True, 1.5), W(grasp, True, 0.8),
-                 W(grasp, False, 0.5), W(grasp + [0, 0, 0.12], False, 0.8)]
-        return plan
+        # a row 1.6 s, the step to the next 0.6 s
+        return tool_use_waypoints(grasp, R, path, [1.6 if k % 2 == 1 else 0.6 for k in range(1, len(path))])
 
     def failure_phase(self, ever_closed, rise_m, joint_max):
         if not ever_closed:

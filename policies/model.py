@@ -12,8 +12,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
+
+# the mixture's learnt position standard deviations lie within 1 mm .. 20 cm (a sigmoid of the head's output,
+# so that no bound stops the gradient); the gripper's keeps the fixed ``sigma``: a +-1 target a mode can hit
+# exactly would otherwise shrink its sigma without end and decide every mode's weight
+LOG_SIGMA_MIN, LOG_SIGMA_MAX = float(np.log(1e-3)), float(np.log(0.2))
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,18 @@ class PolicyConfig:
     # policy's frame and the softmax weights cannot leave the anchors' hull. Chosen on `dev` (broom 5/15 ->
     # 13/15, book 6/15 -> 8/15, docs/benchmarks.md 2026-12-18 (d)). False: anchors + offset only
     mid_spread: bool = True
+    # not in the paper (the release feeds metres as they are): positions (xyz of points and history, in the
+    # model's frame) are multiplied by this before their linear embeddings. In metres a history step moves
+    # 1-3 cm, so its tokens differ by a few hundredths against embedding biases and dropout noise of order
+    # one, and the policy under-reads the hand's own motion (see docs/benchmarks.md). 1.0: as the release
+    embed_scale: float = 1.0
+    # not in the paper (its head is deterministic): > 1 makes the head a mixture of ``modes`` Gaussians over
+    # the whole chunk, each with its own mean chunk (built as ``head`` says), a learnt standard deviation per
+    # action dimension and a weight, trained by the mixture's negative log-likelihood (BAKU's GMM head, which
+    # the paper's architecture comes from). ``forward`` returns the most probable mode's chunk, so where the
+    # demonstrations go two ways from one state (turn now or a step later) the robot follows one of them
+    # instead of their mean. 1: the deterministic head and the fixed-sigma loss
+    modes: int = 1
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -79,10 +97,24 @@ class PointPolicy(nn.Module):
             out = cfg.chunk * self._pointer_width(cfg.points, cfg.mid_spread)
         else:
             raise ValueError(f"policy head must be 'mlp' or 'pointer', got {cfg.head!r}")
+        if cfg.modes < 1:
+            raise ValueError(f"policy modes must be >= 1, got {cfg.modes}")
+        self.mode_width = out
+        if cfg.modes > 1:
+            out = cfg.modes * (out + 1 + 6)  # per mode: its chunk, its weight's logit, its log-sigma per position
         self.head = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, out))
 
     def forward(self, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
-        """points (B, N, 3), history (B, h, 7) -> chunk (B, l, 7)."""
+        """points (B, N, 3), history (B, h, 7) -> chunk (B, l, 7): the most probable mode's mean."""
+        means, logits, _ = self.mixture(points, history)
+        if self.cfg.modes == 1:
+            return means[:, 0]
+        return means[torch.arange(len(means)), logits.argmax(-1)]
+
+    def mixture(self, points: torch.Tensor, history: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """points (B, N, 3), history (B, h, 7) -> (mean chunks (B, K, l, 7), mode logits (B, K), log-sigmas
+        (B, K, 7) or None for the deterministic head), K = ``modes``."""
         B = points.shape[0]
         if points.shape[1] != self.cfg.points or history.shape[1] != self.cfg.history:
             raise ValueError(f"policy built for {self.cfg.points} points and history {self.cfg.history}, "
@@ -93,11 +125,26 @@ class PointPolicy(nn.Module):
             points, history = points - o[:, None], history - shift
         elif self.cfg.frame != "camera":
             raise ValueError(f"policy frame must be 'camera' or 'hand', got {self.cfg.frame!r}")
-        tok = torch.cat([self.readout.expand(B, -1, -1), self.point_in(points) + self.point_id,
-                         self.action_in(history) + self.step_id], 1)
+        k = self.cfg.embed_scale
+        h_in = history if k == 1.0 else torch.cat([k * history[..., :6], history[..., 6:]], -1)
+        tok = torch.cat([self.readout.expand(B, -1, -1), self.point_in(k * points) + self.point_id,
+                         self.action_in(h_in) + self.step_id], 1)
         z = self.norm(self.trunk(tok))[:, 0]
-        out = self.head(z).view(B, self.cfg.chunk, 7) if self.cfg.head == "mlp" else self._pointer(z, points, history)
-        return out + shift if self.cfg.frame == "hand" else out
+        K, l = self.cfg.modes, self.cfg.chunk
+        raw = self.head(z).view(B, K, -1)
+        chunks, logits = raw[..., :self.mode_width], raw[..., self.mode_width] if K > 1 else raw.new_zeros(B, 1)
+        log_sigma = None
+        if K > 1:
+            pos = LOG_SIGMA_MIN + (LOG_SIGMA_MAX - LOG_SIGMA_MIN) * torch.sigmoid(raw[..., self.mode_width + 1:])
+            log_sigma = torch.cat([pos, pos.new_full((B, K, 1), float(np.log(self.cfg.sigma)))], -1)
+        flat = chunks.reshape(B * K, self.mode_width)
+        if self.cfg.head == "mlp":
+            out = flat.view(B * K, l, 7)
+        else:
+            rep = lambda x: x.repeat_interleave(K, 0)  # noqa: E731  (B, ...) -> (B K, ...)
+            out = self._pointer_raw(flat.view(B * K, l, -1), rep(points), rep(history))
+        out = out.view(B, K, l, 7)
+        return (out + shift[:, None] if self.cfg.frame == "hand" else out), logits, log_sigma
 
     @staticmethod
     def _pointer_width(n_points: int, mid_spread: bool = False) -> int:
@@ -105,13 +152,13 @@ class PointPolicy(nn.Module):
         gripper (1); with ``mid_spread`` the midpoint's spread coefficients (N) last."""
         return (n_points + 1) + 3 + n_points + 3 + 1 + (n_points if mid_spread else 0)
 
-    def _pointer(self, z: torch.Tensor, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
-        """z (B, d), points (B, N, 3), history (B, h, 7), all in the model's frame -> chunk (B, l, 7)."""
-        B, N, l = points.shape[0], self.cfg.points, self.cfg.chunk
+    def _pointer_raw(self, raw: torch.Tensor, points: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """raw (B, l, pointer width) from the head, points (B, N, 3), history (B, h, 7), all in the model's
+        frame -> chunk (B, l, 7)."""
+        N = self.cfg.points
         last_mid = 0.5 * (history[:, -1:, 0:3] + history[:, -1:, 3:6])  # (B, 1, 3)
         anchors = torch.cat([points, last_mid], 1)  # (B, N + 1, 3)
         spread = points - points.mean(1, keepdim=True)  # (B, N, 3) about the centroid: translation-free
-        raw = self.head(z).view(B, l, self._pointer_width(N, self.cfg.mid_spread))
         i = 0
         w_mid, i = raw[..., i:i + N + 1], i + N + 1
         off_mid, i = raw[..., i:i + 3], i + 3
@@ -125,8 +172,25 @@ class PointPolicy(nn.Module):
         return torch.cat([mid - half, mid + half, grip], -1)
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """pred, target (B, l, 7) -> (total, its parts)."""
+        """pred, target (B, l, 7) -> (total, its parts): the fixed-sigma loss of one chunk (the release's)."""
         nll = (pred - target) ** 2 / (2 * self.cfg.sigma ** 2)
         pos, grip = nll[..., :6].mean(), nll[..., 6].mean()
         total = self.cfg.position_weight * pos + self.cfg.gripper_weight * grip
         return total, {"position": float(pos.detach()), "gripper": float(grip.detach())}
+
+    def training_loss(self, points: torch.Tensor, history: torch.Tensor, target: torch.Tensor
+                      ) -> tuple[torch.Tensor, dict[str, float]]:
+        """points (B, N, 3), history (B, h, 7), target (B, l, 7) -> (loss to minimise, its parts). The
+        deterministic head: ``loss``. The mixture: its negative log-likelihood per action value, each
+        dimension's log-density weighted as ``loss`` weights its squared error (3/4 over the 6 positions,
+        1/4 on the gripper), plus the chosen mode's fixed-sigma ``loss`` parts for the log."""
+        means, logits, log_sigma = self.mixture(points, history)
+        if self.cfg.modes == 1:
+            return self.loss(means[:, 0], target)
+        c = means.new_tensor([self.cfg.position_weight / 6] * 6 + [self.cfg.gripper_weight]) * 7  # (7,)
+        sig = log_sigma.exp()[:, :, None]  # (B, K, 1, 7)
+        ll = -0.5 * ((target[:, None] - means) / sig) ** 2 - log_sigma[:, :, None] - 0.5 * np.log(2 * np.pi)
+        per_mode = (ll * c).sum((-1, -2))  # (B, K)
+        nll = -torch.logsumexp(logits.log_softmax(-1) + per_mode, -1).mean() / (self.cfg.chunk * 7)
+        _, parts = self.loss(means[torch.arange(len(means)), logits.argmax(-1)], target)
+        return nll, parts

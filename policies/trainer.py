@@ -49,6 +49,9 @@ class TrainConfig:
     waypoint_m: float = 0.0
 
 
+# fields a run's config.json may lack, written before the field existed: the value such a run was trained with
+LEGACY_FIELDS = {"embed_scale": 1.0, "modes": 1}
+
 PRESETS = {"default": PolicyConfig(), "release": RELEASE}
 
 
@@ -59,7 +62,7 @@ def run_key(content_key: str, pcfg: PolicyConfig, tcfg: TrainConfig) -> str:
 
 def load_model(run_dir: Path) -> PointPolicy:
     cfg = json.loads((run_dir / "config.json").read_text())
-    model = PointPolicy(PolicyConfig(**cfg["policy"]))
+    model = PointPolicy(PolicyConfig(**{**LEGACY_FIELDS, **cfg["policy"]}))
     model.load_state_dict(torch.load(run_dir / "weights.pt", map_location="cpu", weights_only=True))
     return model.eval()
 
@@ -81,7 +84,7 @@ def offline_check(model: PointPolicy, val: Samples) -> dict[str, float]:
         idx = np.arange(s, min(s + 1024, len(val)))
         p, h, y = (torch.as_tensor(a) for a in val.batch(idx))
         pred = model(p, h)
-        losses.append(float(model.loss(pred, y)[0]) * len(idx))
+        losses.append(float(model.training_loss(p, h, y)[0]) * len(idx))
         d = (pred[:, 0, :6] - y[:, 0, :6]).view(-1, 2, 3).norm(dim=-1).mean(-1)
         errs.append(d.numpy())
         acc.append(((pred[:, 0, 6] > 0) == (y[:, 0, 6] > 0)).numpy())
@@ -162,7 +165,7 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
             g["lr"] = _lr(step, tcfg)
         idx = rng.integers(0, len(tr), tcfg.batch)
         p, h, y = (torch.as_tensor(a) for a in tr.batch(idx, rng, tcfg.point_noise_m, tcfg.point_noise_prob))
-        loss, parts = model.loss(model(p, h), y)
+        loss, parts = model.training_loss(p, h, y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

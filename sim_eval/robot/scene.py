@@ -234,12 +234,13 @@ class RobotScene:
     def success(self, gripper_closed: bool = False) -> tuple[bool, str]:
         """The whole task done: the gripper open, the robot touching no task object, and the task's predicate
         (read after the scene has settled)."""
-        if gripper_closed:
-            return False, "the gripper is still closed at the end"
+        done, why = self.task.success(self.layout, self.world_state())
+        if gripper_closed:  # the task's own predicate beside it: how far the held part got
+            return False, f"the gripper is still closed at the end (the task's predicate: {why})"
         touched = self.robot_contacts()
         if touched:
-            return False, f"the robot still touches {', '.join(touched)} at the end"
-        return self.task.success(self.layout, self.world_state())
+            return False, f"the robot still touches {', '.join(touched)} at the end (the task's predicate: {why})"
+        return done, why
 
     def T_world_tcp(self) -> np.ndarray:
         s = self.data.site("tcp")

@@ -281,7 +281,7 @@ def test_the_board_counts_as_wiped_only_when_most_ink_is_gone_and_the_board_stay
     assert r["success"], r["reason"]
     r = _run("erase", lambda s: NoopActor(s, 10.0))
     assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
-    r = _run("erase", lambda s: _Stopped(s, 99, skip=(7, 8, 9, 10)))  # the first row, then the eraser put back
+    r = _run("erase", lambda s: _Stopped(s, 99, skip=(7, 8, 9, 10)))  # the first row, then the eraser put down
     assert not r["success"] and r["phase"] == "lifted, the board not wiped", r["reason"]
     assert 20 <= int(r["reason"].split(" %")[0]) < 80, r["reason"]
     r = _run("erase", lambda s: _Stopped(s, 99, skip=(9, 10)))  # the first two rows of three
@@ -369,3 +369,27 @@ def test_ink_fixed_on_the_board_moves_with_it_and_touches_nothing():
     for _ in range(50):
         s.step()
     assert not any(int(m.geom_bodyid[c.geom1]) in ids or int(m.geom_bodyid[c.geom2]) in ids for c in d.contact[:d.ncon])
+
+
+def test_the_eraser_is_put_down_nearer_the_person_than_where_it_was_taken():
+    """Both the person and the oracle let go of the eraser PUT_DOWN_X along the board's -x from where they
+    took it (not back in its place, where letting go and the first grasp look alike to a policy)."""
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.erase import PUT_DOWN_X
+
+    task = get_task("erase")
+    for ep in range(3):
+        layout = make_scene("erase", ep, EvalParams(split="dev")).layout
+        x_board = layout.poses["board"][:3, 0]
+        kfs = task.keyframes(layout, np.random.default_rng(ep))
+        closes = [k for k in range(1, len(kfs)) if kfs[k].closure >= 1.0 > kfs[k - 1].closure]
+        opens = [k for k in range(1, len(kfs)) if kfs[k].closure < 1.0 <= kfs[k - 1].closure]
+        take, let_go = np.array(kfs[closes[0]].pos), np.array(kfs[opens[-1]].pos)
+        d = let_go - take
+        assert abs(d @ x_board + PUT_DOWN_X) < 0.003 and np.linalg.norm(d[:2] - (d @ x_board) * x_board[:2]) < 0.003
+        wps = task.oracle_plan(layout, layout.poses["board"] @ np.eye(4))
+        shut = [k for k in range(1, len(wps)) if wps[k].closed and not wps[k - 1].closed]
+        opened = [k for k in range(1, len(wps)) if not wps[k].closed and wps[k - 1].closed]
+        d = wps[opened[-1]].T_world_tcp[:3, 3] - wps[shut[0]].T_world_tcp[:3, 3]
+        assert np.allclose(d, -PUT_DOWN_X * x_board, atol=1e-9)

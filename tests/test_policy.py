@@ -160,11 +160,12 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch)
     assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
-@pytest.mark.parametrize("head,mid_spread", [("mlp", False), ("pointer", False), ("pointer", True)])
-def test_hand_frame_policy_is_translation_equivariant(head, mid_spread):
+@pytest.mark.parametrize("head,mid_spread,modes", [("mlp", False, 1), ("pointer", False, 1), ("pointer", True, 1),
+                                                   ("mlp", False, 3), ("pointer", True, 4)])
+def test_hand_frame_policy_is_translation_equivariant(head, mid_spread, modes):
     torch.manual_seed(0)
     m = PointPolicy(PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0, frame="hand", head=head,
-                                 mid_spread=mid_spread)).eval()
+                                 mid_spread=mid_spread, modes=modes)).eval()
     p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
     d = torch.tensor([0.3, -0.2, 0.5])
     shift = torch.cat([d, d, torch.zeros(1)])
@@ -386,3 +387,77 @@ def test_closing_in_place_counts_as_travel_and_noise_does_not():
     assert path_length(still, 1.0)[-1] < 0.6 * path_length(still, 0)[-1]  # smoothing discounts jitter
     with pytest.raises(ValueError, match="> 0"):
         resample_by_path(a, 0.0)
+
+
+def test_the_mixture_head_acts_on_its_most_probable_mode_and_scores_the_mixtures_likelihood():
+    """Two modes set by hand (the last layer's biases): mode 0 every position at +a, mode 1 at -a, mode 1 the
+    more probable. The action is mode 1's chunk, not the mean of the two; the loss of a target at +a is the
+    mixture's negative log-likelihood computed here by hand (each dimension weighted as the fixed-sigma loss
+    weights it), and it is far lower than the deterministic loss of the more probable mode alone."""
+    N, l, a = 4, 2, 0.05
+    cfg = PolicyConfig(points=N, chunk=l, width=32, layers=1, heads=2, dropout=0.0, frame="camera", head="mlp",
+                       modes=2)
+    m = PointPolicy(cfg).eval()
+    per = m.mode_width + 1 + 6
+    assert m.head[-1].out_features == 2 * per
+    bias = torch.zeros(2, per)
+    for k, (sign, logit) in enumerate(((1.0, 0.0), (-1.0, 1.0))):
+        chunk = torch.full((l, 7), sign * a)
+        chunk[:, 6] = 1.0
+        bias[k, :m.mode_width] = chunk.flatten()
+        bias[k, m.mode_width] = logit
+        bias[k, m.mode_width + 1:] = 0.0  # log-sigma halfway between its bounds
+    with torch.no_grad():
+        m.head[-1].weight.zero_()
+        m.head[-1].bias.copy_(bias.flatten())
+    p, h = torch.randn(3, N, 3), torch.randn(3, 10, 7)
+    with torch.no_grad():
+        act = m(p, h)
+        y = torch.full((3, l, 7), a)
+        y[..., 6] = 1.0
+        loss, _ = m.training_loss(p, h, y)
+    assert torch.allclose(act[..., :6], torch.full((3, l, 6), -a)) and torch.allclose(act[..., 6], torch.ones(3, l))
+    from policies.model import LOG_SIGMA_MAX, LOG_SIGMA_MIN
+
+    log_s = np.array([0.5 * (LOG_SIGMA_MIN + LOG_SIGMA_MAX)] * 6 + [np.log(cfg.sigma)])
+    c = np.array([cfg.position_weight / 6] * 6 + [cfg.gripper_weight]) * 7
+    ll = []
+    for mu in (a, -a):
+        err = np.array([a - mu] * 6 + [0.0])
+        ll.append(l * np.sum(c * (-0.5 * (err / np.exp(log_s)) ** 2 - log_s - 0.5 * np.log(2 * np.pi))))
+    log_pi = np.log(np.exp([0.0, 1.0]) / np.exp([0.0, 1.0]).sum())
+    want = -np.logaddexp(log_pi[0] + ll[0], log_pi[1] + ll[1]) / (l * 7)
+    assert abs(float(loss) - want) < 1e-4 * max(1.0, abs(want))
+    det, _ = m.loss(act, y)  # the release's loss of the chosen mode: the target is 2a away
+    assert float(loss) < float(det) - 1.0
+
+
+def test_embedding_scale_is_a_rescaling_of_the_input_maps():
+    """embed_scale k multiplies the positions entering the embeddings: a policy with scale k and input maps
+    whose position weights are divided by k computes exactly what the unscaled one does."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0)
+    a = PointPolicy(cfg).eval()
+    b = PointPolicy(PolicyConfig(**{**cfg.to_dict(), "embed_scale": 10.0})).eval()
+    b.load_state_dict(a.state_dict())
+    with torch.no_grad():
+        b.point_in.weight /= 10.0
+        b.action_in.weight[:, :6] /= 10.0
+    p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
+    with torch.no_grad():
+        assert torch.allclose(a(p, h), b(p, h), atol=1e-5)
+        assert not torch.allclose(a(p, h), PointPolicy(cfg).eval()(p, h), atol=1e-3)
+
+
+def test_a_run_written_before_the_newer_policy_fields_loads_as_it_was_trained(tmp_path):
+    """A config.json without ``modes`` or ``embed_scale`` is read as the deterministic, unscaled policy it was."""
+    cfg = PolicyConfig(points=4, width=32, layers=1, heads=2, dropout=0.0)
+    m = PointPolicy(cfg)
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ("modes", "embed_scale")}
+    (tmp_path / "config.json").write_text(json.dumps({"policy": old}))
+    torch.save(m.state_dict(), tmp_path / "weights.pt")
+    loaded = load_model(tmp_path)
+    assert loaded.cfg.modes == 1 and loaded.cfg.embed_scale == 1.0
+    p, h = torch.randn(2, 4, 3), torch.randn(2, 10, 7)
+    with torch.no_grad():
+        assert torch.equal(loaded(p, h), m.eval()(p, h))

@@ -3,8 +3,14 @@
 A whiteboard lies flat on the table, three lines of marker ink across its middle; an eraser lies on the table
 beside it, square to it, on the side with more room. The person takes the eraser across its width, presses it
 onto the board and wipes three rows along the board's width (board frame y), stepping away from the person
-between rows, then puts the eraser back where it was and lets go. Success: at least 80 % of the ink wiped,
-the board moved less than 5 cm, the eraser let go.
+between rows, then puts the eraser down on the table beside the board, ``PUT_DOWN_X`` nearer the person than
+where it lay, and lets go. Success: at least 80 % of the ink wiped, the board moved less than 5 cm, the eraser
+let go.
+
+Why not back where it was: there the hand comes down closed onto the place where it closed at the start, and
+a policy that sees the object points of the first frame and its own recent actions cannot tell the two
+moments apart (measured in docs/benchmarks.md 2026-12-21 (d): a policy that wiped 94-100 % of the ink on
+every `dev` scene lifted the eraser again instead of letting go, 15 of 15).
 
 Frames. The eraser's: origin at its felt pad's bottom centre, +x along its length, +y across it (the pinch
 closes along y), +z up. The board's: origin at its bottom centre, +x away from the person, +z up.
@@ -62,6 +68,7 @@ MAX_BOARD_SHIFT_M = 0.05
 INK_CELL = 0.012
 INK_LINES_X = (0.085, 0.0, -0.085)
 ROWS_X = (0.07, 0.0, -0.07)  # where the person wipes (board frame x), far row first
+PUT_DOWN_X = 0.10  # the eraser is put down this much nearer the person (board frame -x) than it lay
 
 
 def _ink_cells() -> np.ndarray:
@@ -232,12 +239,13 @@ class Erase(Task):
         for k in range(1, len(path)):  # a row (18 cm in 0.9-1.3 s), or the step to the next row (7 cm)
             dur = rng.uniform(0.9, 1.3) if k % 2 == 1 else rng.uniform(0.35, 0.5)
             kfs.append(K(dur * sp, path[k] + off, 1.0))
+        drop = pick + self.put_down_shift(layout)
         kfs += [
             K(rng.uniform(0.4, 0.6) * sp, path[-1] + off + up, 1.0),
-            K(rng.uniform(0.9, 1.2) * sp, pick + up, 1.0),
-            K(rng.uniform(0.5, 0.7) * sp, pick + [0, 0, 0.002], 1.0),
-            Keyframe(rng.uniform(0.3, 0.45), tuple(pick + [0, 0, 0.002]), yaw, pitch, 0.1),
-            Keyframe(rng.uniform(0.7, 1.0) * sp, tuple(pick + [-0.12, 0.0, 0.15]), yaw, pitch, 0.0),
+            K(rng.uniform(0.9, 1.2) * sp, drop + up, 1.0),
+            K(rng.uniform(0.5, 0.7) * sp, drop + [0, 0, 0.002], 1.0),
+            Keyframe(rng.uniform(0.3, 0.45), tuple(drop + [0, 0, 0.002]), yaw, pitch, 0.1),
+            Keyframe(rng.uniform(0.7, 1.0) * sp, tuple(drop + [-0.12, 0.0, 0.15]), yaw, pitch, 0.0),
         ]
         return kfs
 
@@ -313,7 +321,12 @@ class Erase(Task):
         grasp = Te[:3, 3] + off
         path = [p + off for p in self.wipe_path(layout, ROWS_X, self.grasp.press_m)]
         # a row 1.6 s, the step to the next 0.6 s
-        return tool_use_waypoints(grasp, R, path, [1.6 if k % 2 == 1 else 0.6 for k in range(1, len(path))])
+        return tool_use_waypoints(grasp, R, path, [1.6 if k % 2 == 1 else 0.6 for k in range(1, len(path))],
+                                  put_down=grasp + self.put_down_shift(layout))
+
+    def put_down_shift(self, layout: Layout) -> np.ndarray:
+        """(3,) world: from where the eraser lay to where it is put down, ``PUT_DOWN_X`` along board -x."""
+        return -PUT_DOWN_X * layout.poses["board"][:3, 0]
 
     def failure_phase(self, ever_closed, rise_m, joint_max):
         if not ever_closed:

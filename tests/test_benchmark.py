@@ -388,7 +388,7 @@ def test_the_eraser_is_put_down_nearer_the_person_than_where_it_was_taken():
         take, let_go = np.array(kfs[closes[0]].pos), np.array(kfs[opens[-1]].pos)
         d = let_go - take
         assert abs(d @ x_board + PUT_DOWN_X) < 0.003 and np.linalg.norm(d[:2] - (d @ x_board) * x_board[:2]) < 0.003
-        wps = task.oracle_plan(layout, layout.poses["board"] @ np.eye(4))
+        wps = task.oracle_plan(layout, np.eye(4))  # any start pose: it only picks the yaw
         shut = [k for k in range(1, len(wps)) if wps[k].closed and not wps[k - 1].closed]
         opened = [k for k in range(1, len(wps)) if not wps[k].closed and wps[k - 1].closed]
         d = wps[opened[-1]].T_world_tcp[:3, 3] - wps[shut[0]].T_world_tcp[:3, 3]

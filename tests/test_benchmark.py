@@ -393,3 +393,113 @@ def test_the_eraser_is_put_down_nearer_the_person_than_where_it_was_taken():
         opened = [k for k in range(1, len(wps)) if not wps[k].closed and wps[k - 1].closed]
         d = wps[opened[-1]].T_world_tcp[:3, 3] - wps[shut[0]].T_world_tcp[:3, 3]
         assert np.allclose(d, -PUT_DOWN_X * x_board, atol=1e-9)
+
+
+def test_the_towel_counts_as_folded_only_when_its_near_edge_lies_on_its_far_edge():
+    """The oracle folds the towel (the hem along a half circle onto the far end); doing nothing, lifting the hem
+    and dropping it in place, and letting go half way fail. The predicate on edges placed by hand: the near edge
+    4 cm from the far edge and above it counts; 6 cm short, under it, or the far edge dragged 5 cm do not; the
+    recording world's panels count folded at 175 deg and not at 90."""
+    from sim_eval.robot.actors import NoopActor, OracleActor
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import Waypoint, WorldState
+    from sim_eval.tasks.towel import GRID, far_edge_start
+
+    r = _run("towel", lambda s: OracleActor(s, 10.0))
+    assert r["success"], r["reason"]
+    r = _run("towel", lambda s: NoopActor(s, 10.0))
+    assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
+
+    def lifted(wps):  # above the hem, down, close, then straight up 12 cm
+        T = wps[2].T_world_tcp.copy()
+        T[2, 3] += 0.12
+        return wps[:3] + [Waypoint(T, True, 1.0)]
+
+    r = _run("towel", lambda s: _Stopped(s, 4, release=True, edit=lifted))
+    assert not r["success"] and r["phase"] == "lifted, not folded onto the far end", r["reason"]
+    r = _run("towel", lambda s: _Stopped(s, 8, release=True))  # the half circle up to 90 deg, then let go
+    assert not r["success"] and r["object_rise_cm"] > 10, r["reason"]
+
+    task = get_task("towel")
+    layout = make_scene("towel", 1, EvalParams(split="dev")).layout
+    far0 = far_edge_start(layout)
+    x_towel = layout.poses["towel"][:3, 0]
+
+    def cloth(near, far):  # a robot scene's vertices: only the edges matter to the predicate
+        v = np.repeat(far0[None], GRID, 0)
+        v[0], v[-1] = near, far
+        return WorldState(layout.poses, extras={"towel_vertices": v.reshape(-1, 3)})
+
+    up = np.array([0.0, 0.0, 0.004])
+    assert task.success(layout, cloth(far0 + up - 0.04 * x_towel, far0))[0]
+    assert not task.success(layout, cloth(far0 + up - 0.06 * x_towel, far0))[0]
+    assert not task.success(layout, cloth(far0 - up, far0))[0]
+    ok, why = task.success(layout, cloth(far0 + up + 0.05 * x_towel, far0 + 0.05 * x_towel))
+    assert not ok and "dragged" in why, why
+    panels = lambda deg: WorldState(layout.poses, {"towel/near": np.radians(deg)})  # noqa: E731
+    assert task.success(layout, panels(175))[0]
+    assert not task.success(layout, panels(90))[0] and not task.success(layout, panels(0))[0]
+
+
+def test_the_recorded_towel_folds_about_its_fold_line_under_the_pinch():
+    """The recording world: the near half stays flat until the pinch closes, the pinch point follows the hem
+    along a half circle about the fold line, and every demonstration ends folded, the hem laid FOLD_INSET_M
+    inside the far edge at a full fold."""
+    from sim_eval.recorder.demo import Demonstrator
+    from sim_eval.tasks import get_task
+    from sim_eval.tasks.base import WorldState
+    from sim_eval.tasks.towel import FOLD_INSET_M, FOLD_X, HEM, HEM_R, PANEL_T, TOWEL_HX
+
+    task = get_task("towel")
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        layout = task.sample_layout(rng, 0.76)
+        demo = Demonstrator(task, layout, rng, 0.5)
+        t0, t1 = demo.times[4], demo.times[5]  # keyframe 4 (0 the rest at the start): the fold
+        assert demo.joints(t0 - 0.05)["towel/near"] == 0.0
+        mid = demo.joints(0.5 * (t0 + t1))["towel/near"]
+        assert 1.2 < mid < 1.9
+        T = layout.poses["towel"]
+        for t in np.linspace(t0, t1, 7):
+            hem = demo.pinch_point(float(t))
+            q = np.linalg.inv(T)[:3, :3] @ (hem - T[:3, 3])
+            assert abs(np.hypot(q[0] - FOLD_X, q[2] - PANEL_T) - np.hypot(TOWEL_HX + FOLD_X, HEM_R - PANEL_T)) < 1e-9
+            assert abs(q[1]) < 1e-9
+            np.testing.assert_allclose(hem, task.site_world(layout, HEM, demo.joints(float(t))), atol=1e-9)
+        fin = demo.final_state()
+        ok, why = task.success(layout, WorldState(fin.poses, fin.joints))
+        assert ok, why
+    T = layout.poses["towel"]
+    q = np.linalg.inv(T)[:3, :3] @ (task.site_world(layout, HEM, {"towel/near": np.pi}) - T[:3, 3])
+    assert abs(q[0] - (TOWEL_HX - FOLD_INSET_M)) < 1e-9
+
+
+def test_the_cloth_lies_on_the_table_hangs_from_its_hem_and_never_touches_the_robot():
+    """The robot scene's towel: a flex whose vertices rest on the table, every contact bit apart from the
+    robot's; the hem lifted 10 cm lifts the near edge with it while the far edge stays."""
+
+    from sim_eval.robot.rollout import EvalParams, make_scene
+    from sim_eval.tasks.towel import CLOTH_R, GRID, HEM_R
+
+    s = make_scene("towel", 0, EvalParams(split="dev"))
+    m, d = s.model, s.data
+    for _ in range(250):
+        s.step()
+    v = s.world_state().extras["towel_vertices"].reshape(GRID, GRID, 3)
+    h = s.layout.table_height
+    assert np.all(np.abs(v[..., 2] - h - CLOTH_R) < 0.0015), v[..., 2].min() - h
+    flex_bits = int(m.flex_contype[0]) | int(m.flex_conaffinity[0])
+    root = m.body("panda_base").id
+    robot = [g for g in range(m.ngeom) if int(m.body_rootid[m.geom_bodyid[g]]) == root]
+    assert robot and all(not (int(m.geom_contype[g]) | int(m.geom_conaffinity[g])) & flex_bits for g in robot)
+    far0 = v[-1].copy()
+    adr = m.jnt_qposadr[m.joint("towel_hem_free").id]
+    z0 = d.qpos[adr + 2]
+    for k in range(400):  # the hem raised 10 cm over 0.8 s (its weight held by setting it)
+        d.qpos[adr + 2] = z0 + 0.10 * min(1.0, k / 300)
+        d.qvel[m.jnt_dofadr[m.joint("towel_hem_free").id]:][:6] = 0.0
+        s.step()
+    v = s.world_state().extras["towel_vertices"].reshape(GRID, GRID, 3)
+    assert np.all(v[0, :, 2] > h + HEM_R + 0.08)
+    assert np.max(np.linalg.norm(v[-1] - far0, axis=1)) < 0.01

@@ -184,7 +184,7 @@ def test_demonstrator_pinch_turn_matches_the_hand_model():
     assert abs(np.degrees(PINCH_AXIS_YAW) - hand_pinch_yaw_offset_deg()) < 1.0
 
 
-@pytest.mark.parametrize("task_name", ["bread", "oven", "fruit", "book", "broom", "erase"])
+@pytest.mark.parametrize("task_name", ["bread", "oven", "fruit", "book", "broom", "erase", "towel"])
 def test_the_gripper_label_closes_where_the_human_grasps(task_name):
     """The scripted hand arrives open and closes on the object with its grip centred: the label's first closed
     frame has the tips' midpoint within 1 cm of the grasp point (a label closing in mid-air, or a pinch
@@ -220,7 +220,8 @@ def test_the_robot_copying_the_true_human_fingertips_succeeds():
 
 def test_replay_waits_for_the_arm_then_moves_on():
     """The replay's retiming: while the TCP is farther than the tolerance from the last command, that command
-    is repeated (at most ``max_wait_steps`` times); once the arm is there the next action is taken."""
+    is repeated (at most ``max_wait_steps`` times); once the arm is there the next action is taken, and once
+    the last is reached the replay has finished."""
     from types import SimpleNamespace
 
     from sim_eval.robot.replay import ReplayActor
@@ -241,7 +242,10 @@ def test_replay_waits_for_the_arm_then_moves_on():
     T1, _ = a.act()
     assert np.isclose(T1[0, 3] - T0[0, 3], 0.05)
     a.observe(T1)  # there: the next action at once
-    assert np.isclose(a.act()[0][0, 3] - T1[0, 3], 0.05)
+    T2, _ = a.act()
+    assert np.isclose(T2[0, 3] - T1[0, 3], 0.05) and not a.finished()
+    a.observe(T2)  # the last action reached: the replay ends (the rollout lets the scene settle)
+    assert np.array_equal(a.act()[0], T2) and a.finished()
     assert a.horizon() == 3 * 3 + 10
 
 

@@ -60,7 +60,7 @@ class ReplayActor:
         self.pacer = Pacer(advance_tol_m, max_wait_steps)
 
     def reset(self, obs) -> None:
-        self.obs, self.i = obs, 0
+        self.obs, self.i, self.done = obs, 0, False
         self.retarget = Retargeter.for_observation(self.spec, obs)
         self.pacer.reset()
         T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
@@ -74,10 +74,18 @@ class ReplayActor:
     def act(self):
         if self.pacer.hold():
             return self.pacer.last
-        a = self.actions_base[min(self.i, len(self.actions_base) - 1)]
+        if self.i >= len(self.actions_base):  # every action played and the last one reached (or waited out)
+            self.done = True
+            return self.pacer.last
+        a = self.actions_base[self.i]
         self.i += 1
         T, closed = self.retarget(a)
         return self.pacer.sent((self.obs.T_world_base @ T, closed))
+
+    def finished(self) -> bool:
+        """Every action played and the last one reached (the rollout then lets the scene settle), as the
+        policy's actor ends."""
+        return self.done
 
     def horizon(self) -> int:
         return (self.pacer.max_wait_steps + 1) * len(self.actions) + 10  # every action played, however long each waits

@@ -4,6 +4,11 @@ where the person stood, a static phone-like RGB-D camera and ArUco tags on the t
 World frame as in the recordings: the table top's centre at (0, 0, table_height), +z up, the robot at -x.
 The robot's base frame ``T_world_base`` sits on a pedestal at the table's height; every robot-frame pose
 (tags, camera calibration, IK targets) is expressed in it.
+
+A task whose objects are more than rigid bodies and joints (a cloth) gives the robot scene its own MJCF for
+them: an optional task method ``robot_mjcf(layout, materials) -> RobotMJCF`` (the recording world, which is
+kinematic, keeps the task's ``ObjectSpec`` geoms and parts), and ``robot_extras(scene) -> dict``, the
+``WorldState.extras`` its success predicate reads (the cloth's vertices).
 """
 from __future__ import annotations
 
@@ -47,6 +52,29 @@ class SceneConfig:
     # the phone's eye and target jittered by this much per axis; False: the fixed values above
     vary: bool = True
     phone_jitter_m: float = 0.03
+
+
+@dataclass(frozen=True)
+class RobotMJCF:
+    """A task's own MJCF for some of its objects in the robot scene (``Task.robot_mjcf``).
+
+    ``bodies``: object name -> MJCF of its top-level bodies, in place of the default (a body named as the
+    object must be among them: its frame is the object's pose); ``after_worldbody``: MJCF sections after the
+    worldbody (equality constraints); ``contact_bodies``: further body names that count as the task's when
+    the robot touches them (a cloth's hem); ``assets`` and ``asset_xml``: further files (PNG) and the
+    textures and materials that use them."""
+
+    bodies: dict[str, str]
+    after_worldbody: str = ""
+    contact_bodies: tuple[str, ...] = ()
+    assets: dict[str, bytes] = field(default_factory=dict)
+    asset_xml: str = ""
+
+
+def task_mjcf(task: Task, layout: Layout, materials: dict[str, str]) -> RobotMJCF:
+    """The task's own robot-scene MJCF (``robot_mjcf``), or none."""
+    hook = getattr(task, "robot_mjcf", None)
+    return hook(layout, materials) if hook is not None else RobotMJCF({})
 
 
 def T_world_base(task: str, table_height: float) -> np.ndarray:
@@ -101,7 +129,10 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
         tex_xml.append(a)
         tag_geoms.append(g)
         assets[f"aruco{i}.png"] = marker_png(i)
-    bodies = []
+    own = task_mjcf(task, layout, materials)
+    assets.update(own.assets)
+    tex_xml.append(own.asset_xml)
+    bodies = list(own.bodies.values())
     nested: dict[str, str] = {}  # parent -> the bodies fixed on it (``ObjectSpec.parent``), in its frame
     for o in task.objects:
         if o.parent is not None:
@@ -110,7 +141,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
                             for i, g in enumerate(o.geoms))
             nested[o.parent] = nested.get(o.parent, "") + f'<body name="{o.name}" {pose_attr(T_rel)}>{geoms}</body>'
     for o in task.objects:
-        if o.parent is not None:
+        if o.parent is not None or o.name in own.bodies:
             continue
         T, inner = layout.poses[o.name], nested.get(o.name, "")
         if o.movable:
@@ -142,7 +173,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
     xml = world_xml(f"{task.name}_robot", h, tex_xml, tag_geoms + bodies + [panda_body(pos=(bx, by, h)), phone],
                     ld / np.linalg.norm(ld), cfg.light_diffuse, (max(w, 640), max(hh, 480)), collide=True,
                     option='<option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
-                    visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators())
+                    visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators() + own.after_worldbody)
     return xml, assets
 
 
@@ -159,6 +190,7 @@ class RobotScene:
     T_world_phone: np.ndarray  # the truth (the evaluator uses the ArUco estimate)
     seed: int = 0
     task_state: dict = field(default_factory=dict)  # what ``Task.robot_step`` keeps between steps
+    own: RobotMJCF = field(default_factory=lambda: RobotMJCF({}))  # the task's own MJCF (``task_mjcf``)
 
     @classmethod
     def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
@@ -169,6 +201,7 @@ class RobotScene:
         data = mujoco.MjData(model)
         s = cls(task, layout, cfg, model, data, T_world_base(task.name, layout.table_height),
                 T_world_phone(cfg, layout.table_height), seed)
+        s.own = task_mjcf(task, layout, {k: f"mat_{k}" for k in task.textures()})  # task_assets' names
         s.qadr = np.array([model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.dadr = np.array([model.jnt_dofadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.fadr = np.array([model.jnt_qposadr[model.joint(f"{k}_finger_joint").id] for k in ("left", "right")])
@@ -207,13 +240,16 @@ class RobotScene:
         travel (m)."""
         out = {}
         for o in self.task.objects:
+            if o.name in self.own.bodies:  # the task's own MJCF has no such joint (a cloth)
+                continue
             for part in o.parts:
                 j = self.model.joint(joint_name(o.name, part))
                 out[f"{o.name}/{part.name}"] = float(self.data.qpos[self.model.jnt_qposadr[j.id]])
         return out
 
     def world_state(self) -> WorldState:
-        return WorldState(self.object_poses(), self.joint_angles())
+        extras = getattr(self.task, "robot_extras", None)
+        return WorldState(self.object_poses(), self.joint_angles(), extras(self) if extras is not None else {})
 
     def robot_contacts(self) -> list[str]:
         """The task bodies (objects and their parts) the robot touches now."""
@@ -221,10 +257,13 @@ class RobotScene:
         if not hasattr(self, "_robot_bodies"):
             root = m.body("panda_base").id  # the robot: every body in the tree under its base
             self._robot_bodies = {b for b in range(m.nbody) if int(m.body_rootid[b]) == root}
-            names = {o.name for o in self.task.objects} | {f"{o.name}_{p.name}" for o in self.task.objects for p in o.parts}
+            names = ({o.name for o in self.task.objects} | set(self.own.contact_bodies)
+                     | {f"{o.name}_{p.name}" for o in self.task.objects if o.name not in self.own.bodies for p in o.parts})
             self._task_bodies = {m.body(n).id: n for n in names}
         out = set()
         for c in d.contact[:d.ncon]:
+            if c.geom1 < 0 or c.geom2 < 0:  # a flex's contact (a cloth): its side is a vertex, not a geom
+                continue
             b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
             for a, b in ((b1, b2), (b2, b1)):
                 if a in self._robot_bodies and b in self._task_bodies:

@@ -47,7 +47,7 @@ TOWEL_KG = 0.08
 # the hem: a rolled edge, a 12 mm capsule along the near edge (20 g)
 HEM_R = 0.006
 HEM_KG = 0.02
-GRID = 10  # the robot scene's cloth: GRID x GRID vertices
+GRID = 8  # the robot scene's cloth: GRID x GRID vertices (10 x 10 cost 2.4x the physics time, for the same oracle)
 CLOTH_R = 0.002  # the flex's contact radius: its vertices lie this high above the table
 MATE_M = 0.05  # success: each near-edge vertex within this of its far-edge mirror, horizontally
 MAX_FAR_SHIFT_M = 0.05
@@ -158,8 +158,10 @@ class Towel(Task):
     description = "fold the towel: lift its near end and lay it onto its far end"
     objects = (TOWEL,)
     looks = {"towel_near": _paint_near, "towel_far": _paint_far}
-    # the pinch closes across the hem (the towel's x); the pads' tips at the hem's axis
-    grasp = GraspSpec("down", "thumb_index")
+    # the pinch closes across the hem (the towel's x); the pads' tips 4 mm past the pinch (the person's pinch
+    # holds the hem at its axis, 6 mm up), below the axis: closing above it squeezed the hem out from under the
+    # pads (a `dev` policy episode: its TCP 9 mm up). A retargeting constant, from the hem's radius
+    grasp = GraspSpec("down", "thumb_index", pad_offset_m=0.004)
     horizon_steps = 110  # control steps at 10 Hz (the demonstrations take 6-9 s)
     label_groups = {"towel_near": [f"towel/{k}" for k in NEAR.keypoints],
                     "towel_far": [f"towel/{k}" for k in TOWEL.keypoints]}
@@ -237,11 +239,12 @@ class Towel(Task):
 
         T = layout.poses["towel"]
         dx, dy = 2 * TOWEL_HX / (GRID - 1), 2 * TOWEL_HY / (GRID - 1)
-        # contact bits: the cloth (4) touches only the hidden table top and the hem; the hem (1) touches the
-        # table, the robot and the cloth
+        # contact bits: the cloth (4) touches only the hidden table top and the hem (8); the hem's grip (1) the
+        # table and the robot. The hidden top is 4 cm thick: a hem pressed onto the cloth pushed the vertices
+        # through a 2 mm one
         towel = (f'<body name="towel" {pose_attr(T)}>'
-                 f'<geom name="towel_support" type="box" size="{TOWEL_HX + 0.25} {TOWEL_HY + 0.25} 0.001" '
-                 f'pos="0 0 -0.001" contype="4" conaffinity="4" rgba="0 0 0 0" group="3"/>'
+                 f'<geom name="towel_support" type="box" size="{TOWEL_HX + 0.25} {TOWEL_HY + 0.25} 0.02" '
+                 f'pos="0 0 -0.02" contype="4" conaffinity="4" rgba="0 0 0 0" group="3"/>'
                  f'<flexcomp name="towel_cloth" type="grid" count="{GRID} {GRID} 1" spacing="{dx:.6f} {dy:.6f} 0.01" '
                  f'pos="0 0 {CLOTH_R}" dim="2" radius="{CLOTH_R}" mass="{TOWEL_KG}" material="mat_towel_cloth">'
                  f'<edge equality="true"/>'
@@ -249,16 +252,25 @@ class Towel(Task):
                  f'</flexcomp></body>')
         T_hem = T @ make_T(np.eye(3), [-TOWEL_HX, 0.0, HEM_R])
         density = HEM_KG / (np.pi * HEM_R ** 2 * 2 * TOWEL_HY)
+        # the grip: what the gripper holds, the hem's whole length, turns about the vertical through the hem's
+        # middle against the hem the cloth hangs from (a cloth's edge bends where it is pinched; here lumped into
+        # one hinge). A wholly rigid hem turned with a gripper closing a few degrees off square to it (the human
+        # fingertips' pinch axis lies within +-10 deg of square when the label closes): its ends landed 4-5 cm off
+        # the far edge's (2 of 4 `dev` replays). A grip of the middle 6 cm only was missed by policies whose
+        # pinch lay further along the hem (4 of 15 `dev` grasps)
         hem = (f'<body name="towel_hem" {pose_attr(T_hem)}><freejoint name="towel_hem_free"/>'
                f'<geom name="towel_hem_g0" type="capsule" size="{HEM_R} {TOWEL_HY - HEM_R}" euler="1.5708 0 0" '
-               f'density="{density:.1f}" rgba="0.62 0.16 0.14 1" contype="1" conaffinity="5" '
-               f'friction="1.0 0.01 0.002" condim="6"/></body>')
+               f'density="{density:.1f}" rgba="0.62 0.16 0.14 1" contype="8" conaffinity="4" condim="3"/>'
+               f'<body name="towel_hem_grip"><joint name="towel_hem_grip_yaw" type="hinge" axis="0 0 1" damping="0.02"/>'
+               f'<geom name="towel_hem_grip_g0" type="capsule" size="{HEM_R} {TOWEL_HY - HEM_R}" euler="1.5708 0 0" '
+               f'density="{density / 10:.1f}" rgba="0.62 0.16 0.14 1" contype="1" conaffinity="1" '
+               f'friction="1.0 0.01 0.002" condim="6"/></body></body>')
         # the near edge's vertices (x-major grid: the first GRID) hang from the hem's axis
         ys = np.linspace(-TOWEL_HY, TOWEL_HY, GRID)
         eq = "".join(f'<connect body1="towel_hem" body2="towel_cloth_{j}" anchor="0 {y:.6f} {CLOTH_R - HEM_R:.6f}"/>'
                      for j, y in enumerate(ys))
         return RobotMJCF({"towel": towel + hem}, after_worldbody=f"<equality>{eq}</equality>",
-                         contact_bodies=("towel_hem",), assets={"towel_cloth.png": png(cloth_texture())},
+                         contact_bodies=("towel_hem", "towel_hem_grip"), assets={"towel_cloth.png": png(cloth_texture())},
                          asset_xml='<texture name="tex_towel_cloth" type="2d" file="towel_cloth.png"/>'
                                    '<material name="mat_towel_cloth" texture="tex_towel_cloth" specular="0.1"/>')
 

@@ -395,6 +395,7 @@ def test_the_eraser_is_put_down_nearer_the_person_than_where_it_was_taken():
         assert np.allclose(d, -PUT_DOWN_X * x_board, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_towel_counts_as_folded_only_when_its_near_edge_lies_on_its_far_edge():
     """The oracle folds the towel (the hem along a half circle onto the far end); doing nothing, lifting the hem
     and dropping it in place, and letting go half way fail. The predicate on edges placed by hand: the near edge

@@ -398,7 +398,7 @@ def test_the_eraser_is_put_down_nearer_the_person_than_where_it_was_taken():
 @pytest.mark.slow
 def test_the_towel_counts_as_folded_only_when_its_near_edge_lies_on_its_far_edge():
     """The oracle folds the towel (the hem along a half circle onto the far end); doing nothing, lifting the hem
-    and dropping it in place, and letting go half way fail. The predicate on edges placed by hand: the near edge
+    and dropping it in place, and letting go at 75 deg fail. The predicate on edges placed by hand: the near edge
     4 cm from the far edge and above it counts; 6 cm short, under it, or the far edge dragged 5 cm do not; the
     recording world's panels count folded at 175 deg and not at 90."""
     from sim_eval.robot.actors import NoopActor, OracleActor
@@ -419,7 +419,7 @@ def test_the_towel_counts_as_folded_only_when_its_near_edge_lies_on_its_far_edge
 
     r = _run("towel", lambda s: _Stopped(s, 4, release=True, edit=lifted))
     assert not r["success"] and r["phase"] == "lifted, not folded onto the far end", r["reason"]
-    r = _run("towel", lambda s: _Stopped(s, 8, release=True))  # the half circle up to 90 deg, then let go
+    r = _run("towel", lambda s: _Stopped(s, 8, release=True))  # the half circle up to 75 deg, then let go
     assert not r["success"] and r["object_rise_cm"] > 10, r["reason"]
 
     task = get_task("towel")

@@ -116,8 +116,10 @@ def _part_xml(obj: str, part, materials: dict[str, str], contact=None) -> str:
             f'{pg}</body>')
 
 
-def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> tuple[str, dict[str, bytes]]:
-    """MJCF text of the robot scene and its assets (textures, tag images)."""
+def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int,
+                    own: RobotMJCF | None = None) -> tuple[str, dict[str, bytes]]:
+    """MJCF text of the robot scene and its assets (textures, tag images); ``own``: the task's own MJCF
+    (``task_mjcf``), when the caller has it already."""
     rng = np.random.default_rng(seed)
     assets, tex_xml, materials = task_assets(task, seed)
     h = layout.table_height
@@ -129,7 +131,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
         tex_xml.append(a)
         tag_geoms.append(g)
         assets[f"aruco{i}.png"] = marker_png(i)
-    own = task_mjcf(task, layout, materials)
+    own = own if own is not None else task_mjcf(task, layout, materials)
     assets.update(own.assets)
     tex_xml.append(own.asset_xml)
     bodies = list(own.bodies.values())
@@ -196,12 +198,12 @@ class RobotScene:
     def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
         import mujoco
 
-        xml, assets = build_robot_xml(task, layout, cfg, seed)
+        own = task_mjcf(task, layout, {k: f"mat_{k}" for k in task.textures()})  # task_assets' material names
+        xml, assets = build_robot_xml(task, layout, cfg, seed, own)
         model = mujoco.MjModel.from_xml_string(xml, assets=assets)
         data = mujoco.MjData(model)
         s = cls(task, layout, cfg, model, data, T_world_base(task.name, layout.table_height),
-                T_world_phone(cfg, layout.table_height), seed)
-        s.own = task_mjcf(task, layout, {k: f"mat_{k}" for k in task.textures()})  # task_assets' names
+                T_world_phone(cfg, layout.table_height), seed, own=own)
         s.qadr = np.array([model.jnt_qposadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.dadr = np.array([model.jnt_dofadr[model.joint(f"joint{i}").id] for i in range(1, 8)])
         s.fadr = np.array([model.jnt_qposadr[model.joint(f"{k}_finger_joint").id] for k in ("left", "right")])

@@ -2,7 +2,7 @@
 robot 10/15).
 
 A kitchen towel lies flat on the table, its hem (the rolled edge nearest the person) across the person's
-view. The person pinches the hem at its middle, lifts it over the towel's midline along a half circle and
+view. The person pinches the hem at its middle, lifts it over the towel's fold line along a half circle and
 lays it on the far end, ``FOLD_INSET_M`` inside its edge (as a careful folder does, so that the hem does not
 hang over), then lets go. Success: every vertex of the near edge within ``MATE_M`` (horizontally)
 of its mirror on the far edge and above it, the far edge moved less than ``MAX_FAR_SHIFT_M``, the hem let go.
@@ -13,20 +13,19 @@ about +y by the fold angle (0 flat, pi folded onto the far half). The fold line 
 nearer the person than the midline, so that the folded hem lands that far inside the far edge.
 
 Two worlds, one towel.
-- The recording world (kinematic) draws the towel as two 3 mm panels, the near one hinged on the midline
-  (``JointPart``): the fold is a rotation of the near half about the midline, which the person's pinch
+- The recording world (kinematic) draws the towel as two 3 mm panels, the near one hinged on the fold line
+  (``JointPart``): the fold is a rotation of the near half about that line, which the person's pinch
   follows (the hem's site), as a door follows its handle. Its ground truth is the fold angle.
-- The robot scene has a cloth (``Towel.robot_mjcf``): a MuJoCo flex, a 10 x 10 grid whose edges keep their
-  lengths (equality constraints), lying on the table, and the hem, a rigid capsule that the near edge's
-  vertices hang from (connect constraints) and that the gripper pinches physically. Contact bitmasks keep
-  the cloth and the robot apart: the gripper holds the hem, never the cloth, and the cloth lies on an
-  invisible copy of the table top. The success predicate reads the cloth's vertices.
+- The robot scene has a cloth (``Towel.robot_mjcf``): a MuJoCo flex, an 8 x 8 grid whose edges keep their
+  lengths (equality constraints), colliding with itself, lying on an invisible copy of the table top, and
+  the hem, a rigid capsule that the near edge's vertices hang from (connect constraints). The gripper
+  pinches the hem's grip, a capsule along the hem that turns about the vertical through its middle.
+  Contact bitmasks keep the cloth and the robot apart. The success predicate reads the cloth's vertices.
 
-Simplified, and said so in the README: the hem is rigid (a real towel's edge bends in the pinch); the cloth
-has no bending stiffness (MuJoCo 4.0.1 refuses flex elasticity under the implicit integrators the arm
-needs) and does not collide with itself, so the folded half lies through the lower one (the edges, which the
-predicate reads, lie on top: the hem collides with the cloth); the recording world's fold is a rigid
-rotation, with no drape or wrinkles; the towel starts flat.
+Simplified, and said so in the README: the hem is rigid, its bending where it is pinched lumped into the
+grip's hinge; the cloth is coarse (8 x 8) and has no bending stiffness (MuJoCo 4.0.1 refuses flex elasticity
+under the implicit integrators the arm needs); the recording world's fold is a rigid rotation, with no drape
+or wrinkles; the towel starts flat.
 """
 from __future__ import annotations
 

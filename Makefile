@@ -84,13 +84,15 @@ eval: .venv/.installed
 	@if [ "$(QUICK)" = "1" ]; then echo "QUICK=1: a first look (20 demonstrations, 600 training steps, 5 episodes); this policy is weaker than the full run's (make eval)"; fi
 
 # The paper's Table 1 in simulation: the three stores per task (each reusing the stage cache), then every row.
+# A store with failed entries (egozero dataset's exit status 1: they are listed above it) is used without them;
+# any other error stops the table.
 # All seven of the paper's tasks: about 40-55 minutes a task on 2 cores (TABLE_TASKS=bread,oven for fewer).
 TABLE_TASKS ?= bread,oven,fruit,book,broom,erase,towel
 table: .venv/.installed
 	for t in $(subst $(comma), ,$(TABLE_TASKS)); do \
-	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet || exit 1; \
-	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_mono --store dataset_mono.zarr || exit 1; \
-	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_privileged --store dataset_privileged.zarr || exit 1; \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet; rc=$$?; [ $$rc -le 1 ] || exit $$rc; \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_mono --store dataset_mono.zarr; rc=$$?; [ $$rc -le 1 ] || exit $$rc; \
+	  $(EGO) dataset --task $$t $(EP_ARG) $(WK_ARG) --scheduler $(SCHEDULER) --quiet --dag stages.dag:build_privileged --store dataset_privileged.zarr; rc=$$?; [ $$rc -le 1 ] || exit $$rc; \
 	done
 	$(EGO) table --tasks $(TABLE_TASKS) $(EV_ARG) $(WK_ARG) --scheduler $(SCHEDULER) $(ARGS)
 

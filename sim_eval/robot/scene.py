@@ -116,10 +116,9 @@ def _part_xml(obj: str, part, materials: dict[str, str], contact=None) -> str:
             f'{pg}</body>')
 
 
-def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int,
-                    own: RobotMJCF | None = None) -> tuple[str, dict[str, bytes]]:
-    """MJCF text of the robot scene and its assets (textures, tag images); ``own``: the task's own MJCF
-    (``task_mjcf``), when the caller has it already."""
+def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> tuple[str, dict[str, bytes], RobotMJCF]:
+    """MJCF text of the robot scene, its assets (textures, tag images) and the task's own MJCF in it
+    (``task_mjcf``; empty for most tasks)."""
     rng = np.random.default_rng(seed)
     assets, tex_xml, materials = task_assets(task, seed)
     h = layout.table_height
@@ -131,7 +130,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int,
         tex_xml.append(a)
         tag_geoms.append(g)
         assets[f"aruco{i}.png"] = marker_png(i)
-    own = own if own is not None else task_mjcf(task, layout, materials)
+    own = task_mjcf(task, layout, materials)
     assets.update(own.assets)
     tex_xml.append(own.asset_xml)
     bodies = list(own.bodies.values())
@@ -176,7 +175,7 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int,
                     ld / np.linalg.norm(ld), cfg.light_diffuse, (max(w, 640), max(hh, 480)), collide=True,
                     option='<option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
                     visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators() + own.after_worldbody)
-    return xml, assets
+    return xml, assets, own
 
 
 @dataclass
@@ -198,8 +197,7 @@ class RobotScene:
     def build(cls, task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> "RobotScene":
         import mujoco
 
-        own = task_mjcf(task, layout, {k: f"mat_{k}" for k in task.textures()})  # task_assets' material names
-        xml, assets = build_robot_xml(task, layout, cfg, seed, own)
+        xml, assets, own = build_robot_xml(task, layout, cfg, seed)
         model = mujoco.MjModel.from_xml_string(xml, assets=assets)
         data = mujoco.MjData(model)
         s = cls(task, layout, cfg, model, data, T_world_base(task.name, layout.table_height),

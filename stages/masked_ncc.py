@@ -4,7 +4,11 @@ The same two scores as OpenCV's ``cv2.matchTemplate(image, templ, method, mask=m
 ``TM_CCOEFF_NORMED`` (mean-free, per channel) and ``TM_CCORR_NORMED`` (un-centred), both summed over the
 colour channels, for a binary mask. OpenCV's masked path transforms the image again for each of its
 correlations and each call; here the image's spectra are computed once (``MaskedNCC(image)``) and every
-template costs four forward and five inverse real FFTs of the image's size, for both scores together.
+template costs four forward and five inverse real transforms of the image's size, for both scores together.
+The transforms are OpenCV's (``cv2.dft`` / ``cv2.idft`` in float64, packed real spectra, with
+``nonzeroRows`` telling them where the template and the wanted output lie): 2.5x cheaper than SciPy's
+``rfft2``/``irfft2`` on the grounding's 256 px frames, the scores equal to theirs to the last bit there
+(``benchmarks.stages``, ``docs/benchmarks.md``).
 
 In float64, the scores agree with OpenCV's within its own rounding (a few 1e-6; float32 transforms were
 measured at up to 2e-4, enough to reorder near-equal placements). A window with no variance under the mask
@@ -23,18 +27,31 @@ class MaskedNCC:
     where the template counts."""
 
     def __init__(self, image: np.ndarray):
-        import scipy.fft as fft
+        import cv2
 
-        self._fft = fft
+        self._cv2 = cv2
         img = np.asarray(image, np.float64)
         img = img[..., None] if img.ndim == 2 else img  # (H, W, C)
         self.H, self.W, self.C = img.shape
         # circular correlation of size >= the image's leaves every valid position free of wrap-around
-        self.shape = (fft.next_fast_len(self.H, real=True), fft.next_fast_len(self.W, real=True))
-        planes = np.concatenate([np.moveaxis(img, -1, 0), (img ** 2).sum(-1)[None]])  # (C + 1, H, W)
-        self.F_image = fft.rfft2(planes, s=self.shape, workers=1)  # (C + 1, Hf, Wf): each channel, then sum_c I_c^2
+        self.shape = (cv2.getOptimalDFTSize(self.H), cv2.getOptimalDFTSize(self.W))
+        planes = [img[..., c] for c in range(self.C)] + [(img ** 2).sum(-1)]
+        # (C + 1) spectra (Hf, Wf), OpenCV's packed real layout: each channel, then sum_c I_c^2
+        self.F_image = [self._forward(p) for p in planes]
+
+    def _forward(self, a: np.ndarray) -> np.ndarray:
+        """The packed spectrum (Hf, Wf) of ``a`` (h, w) zero-padded to the transform's size."""
+        buf = np.zeros(self.shape, np.float64)
+        buf[:a.shape[0], :a.shape[1]] = a
+        return self._cv2.dft(buf, nonzeroRows=a.shape[0])
+
+    def _correlate(self, F: np.ndarray, rows: int, cols: int) -> np.ndarray:
+        """The circular correlation whose spectrum is ``F``, at its valid (rows, cols) lags."""
+        cv2 = self._cv2
+        return cv2.idft(F, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE, nonzeroRows=rows)[:rows, :cols]
 
     def __call__(self, templ: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cv2 = self._cv2
         t = np.asarray(templ, np.float64)
         t = t[..., None] if t.ndim == 2 else t
         h, w, C = t.shape
@@ -48,18 +65,19 @@ class MaskedNCC:
             raise ValueError("the mask selects no pixel")
         tm = np.moveaxis(t, -1, 0) * m  # (C, h, w)
         mu = tm.sum((1, 2)) / n  # (C,) the template's masked mean per channel
-        F_t = np.conj(self._fft.rfft2(np.concatenate([tm, m[None]]), s=self.shape, workers=1))  # (C + 1, Hf, Wf)
+        rows, cols = self.H - h + 1, self.W - w + 1
         F_i = self.F_image
-        prods = np.empty((C + 2,) + F_i.shape[1:], F_i.dtype)
-        np.multiply(F_i[0], F_t[0], out=prods[0])
+        F_m = self._forward(m)
+        spectrum = cv2.mulSpectrums(F_i[0], self._forward(tm[0]), 0, conjB=True)
         for c in range(1, C):
-            prods[0] += F_i[c] * F_t[c]  # sum_c corr(I_c, T_c M)
-        np.multiply(F_i, F_t[C], out=prods[1:])  # masked sums of each I_c, and of sum_c I_c^2
-        corr = self._fft.irfft2(prods, s=self.shape, workers=1)[:, :self.H - h + 1, :self.W - w + 1]
-        A, B, S = corr[0], corr[1:C + 1], corr[C + 1]
+            spectrum += cv2.mulSpectrums(F_i[c], self._forward(tm[c]), 0, conjB=True)
+        A = self._correlate(spectrum, rows, cols)  # sum_c corr(I_c, T_c M)
+        B = [self._correlate(cv2.mulSpectrums(F_i[c], F_m, 0, conjB=True), rows, cols) for c in range(C)]
+        S = self._correlate(cv2.mulSpectrums(F_i[C], F_m, 0, conjB=True), rows, cols)  # masked sum of sum_c I_c^2
         t_var = float((((tm - mu[:, None, None] * m) ** 2)).sum())  # sum over the mask of (T - mean)^2
-        i_var = S - np.einsum("chw,chw->hw", B, B) / n
+        i_var = S - sum(b * b for b in B) / n
+        num = A - sum(mu_c * b for mu_c, b in zip(mu, B))
         with np.errstate(invalid="ignore", divide="ignore"):
-            ccoeff = (A - np.einsum("c,chw->hw", mu, B)) / np.sqrt(t_var * np.where(i_var > 0.5, i_var, np.nan))
+            ccoeff = num / np.sqrt(t_var * np.where(i_var > 0.5, i_var, np.nan))
             ccorr = A / np.sqrt(float((tm ** 2).sum()) * np.where(S > 0, S, np.nan))
         return ccoeff, ccorr

@@ -4,7 +4,11 @@
    refinement through the fisheye model), a plain linear triangulation, and pycolmap's RANSAC alone, in one
    run; RMS 3D error against the Cramer-Rao bound of the same tracks (sigma^2 (sum J^T J)^-1 over the true
    inlier views at the true point).
-2. The whole DAG over recorded bread episodes (reusing bench_out/record's recordings when present):
+2. The masked NCC of grounding (``stages.masked_ncc``): a template's two scores over a 256 px frame (the
+   grounding's size for 512 px frames), at the search's 6 scales x 24 rotations, by OpenCV's transforms (the
+   default) and by SciPy's (the implementation before), in one run: ms per template, the ratio, and the
+   largest score difference.
+3. The whole DAG over recorded bread episodes (reusing bench_out/record's recordings when present):
    episodes/s on 1 worker and on 2.
 """
 from __future__ import annotations
@@ -99,6 +103,42 @@ def triangulation(points: int = 200, views: int = 50, outliers: float = 0.3, sig
     return res
 
 
+def masked_ncc(repeats: int = 3) -> dict:
+    import cv2
+
+    from stages.masked_ncc import MaskedNCC
+    from stages.matching import ClassicalParams, _angles
+
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur((rng.random((256, 256, 3)) * 255).astype(np.uint8), (7, 7), 0)
+    tmpl = img[100:140, 90:150].copy()  # a 40 x 60 px region, as a labelled object at half resolution
+    mask = np.full(tmpl.shape[:2], 255, np.uint8)
+    p = ClassicalParams()
+    h, w = tmpl.shape[:2]
+    warped = []
+    for s in p.scales:
+        side = int(np.ceil(max(h, w) * s * 1.5)) | 1
+        for a in _angles(p):
+            M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
+            M[:, 2] += (side - 1) / 2.0 - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+            warped.append((cv2.warpAffine(tmpl, M, (side, side)), cv2.warpAffine(mask, M, (side, side),
+                                                                                   flags=cv2.INTER_NEAREST)))
+    ms, scores = {}, {}
+    for _ in range(repeats):  # alternating, the best of each
+        for name in ("scipy", "opencv"):
+            t0 = time.process_time()
+            ncc = MaskedNCC(img, transforms=name)
+            scores[name] = [ncc(t, m) for t, m in warped]
+            ms[name] = min(ms.get(name, np.inf), (time.process_time() - t0) / len(warped) * 1e3)
+    diff = max(float(np.nanmax(np.abs(a - b))) for sa, sb in zip(scores["opencv"], scores["scipy"])
+               for a, b in zip(sa, sb))
+    res = {"templates": len(warped), "scipy_ms": round(ms["scipy"], 3), "opencv_ms": round(ms["opencv"], 3),
+           "ratio": round(ms["scipy"] / ms["opencv"], 2), "max_score_difference": diff}
+    print(f"masked NCC, {len(warped)} templates on a 256 px frame (CPU ms a template): SciPy {ms['scipy']:.2f}, "
+          f"OpenCV {ms['opencv']:.2f} ({res['ratio']:.2f}x); largest score difference {diff:.1e}")
+    return res
+
+
 def _cli(root: Path, *args: str) -> float:
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "pipeline.cli", *args, "--root", str(root)], capture_output=True,
@@ -136,7 +176,7 @@ def dag_throughput(out: Path, episodes: int) -> dict:
 
 
 def run(out: Path, episodes: int = 40) -> dict:
-    return {"triangulation": triangulation(), "dag": dag_throughput(out, episodes)}
+    return {"triangulation": triangulation(), "masked_ncc": masked_ncc(), "dag": dag_throughput(out, episodes)}
 
 
 if __name__ == "__main__":
@@ -144,5 +184,7 @@ if __name__ == "__main__":
 
     if sys.argv[1:] == ["dag"]:
         dag_throughput(REPO / "bench_out" / "stages", 40)
+    elif sys.argv[1:] == ["ncc"]:
+        masked_ncc()
     else:
         triangulation()

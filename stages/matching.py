@@ -162,6 +162,43 @@ def affine_views(tilts: tuple[float, ...], n_angles: int = 4) -> list[np.ndarray
     return out
 
 
+SIFT_CONTRAST_THRESHOLD = 0.02  # OpenCV's SIFT: lower than its 0.04, for the small labelled regions
+
+# the reference's features, per (reference image, region mask, parameters): the same labels are matched into
+# every episode's first frame (and every phone image), and their ASIFT views cost more than the frame's own
+# features (fruit: 8 reference views of the bowl, 1.0 core-s a demonstration). SIFT is deterministic, so a
+# process computes them once; the oldest are forgotten past _REFERENCE_MEMO_SIZE
+_REFERENCE_MEMO: dict[bytes, tuple[np.ndarray, np.ndarray | None]] = {}
+_REFERENCE_MEMO_SIZE = 64
+
+
+def reference_features_memoised(ref_g: np.ndarray, ref_mask: np.ndarray, p: ClassicalParams
+                                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``reference_features`` with OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``, computed once per process for
+    each reference image (H, W) uint8, region mask (H, W) and the parameters it reads; read-only arrays."""
+    import hashlib
+
+    import cv2
+
+    h = hashlib.sha256()
+    for a in (ref_g, ref_mask):
+        a = np.ascontiguousarray(a)
+        h.update(repr((a.shape, a.dtype.str)).encode())
+        h.update(a.tobytes())
+    h.update(repr((p.reference_upsample, p.asift_tilts, SIFT_CONTRAST_THRESHOLD)).encode())
+    key = h.digest()
+    found = _REFERENCE_MEMO.get(key)
+    if found is None:
+        pts, descs = reference_features(ref_g, ref_mask, p, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD))
+        for a in (pts, descs):
+            if a is not None:
+                a.flags.writeable = False
+        if len(_REFERENCE_MEMO) >= _REFERENCE_MEMO_SIZE:
+            _REFERENCE_MEMO.pop(next(iter(_REFERENCE_MEMO)))
+        found = _REFERENCE_MEMO[key] = (pts, descs)
+    return found
+
+
 def reference_features(ref_g: np.ndarray, ref_mask: np.ndarray, p: ClassicalParams, sift):
     """SIFT keypoints (K, 2) in reference pixels and descriptors (K, 128) of the masked region, detected on
     the region itself and on affine-simulated views of it (ASIFT, Morel & Yu 2009): an object seen more
@@ -299,14 +336,14 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
     cv2.setRNGSeed(0)  # RANSAC inside OpenCV: reproducible
     ref, img_g = labels.image, _gray(image)
     ref_g = _gray(ref)
-    sift = cv2.SIFT_create(contrastThreshold=0.02)
+    sift = cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD)
     pt, dt = image_features(img_g, sift, exclude)  # once per image
     f = grounding_scale(image.shape[1], p)  # NCC grounding's scale of this frame
     out = {}
     for g in labels.groups:
         poly = labels.regions[g]
         full_mask = _region_mask(poly, ref.shape)
-        pr, dr = reference_features(ref_g, full_mask, p, sift)  # once per group
+        pr, dr = reference_features_memoised(ref_g, full_mask, p)  # once per group and process
         H, n_inl = (None, 0) if dr is None or dt is None or len(pr) < 4 or len(pt) < 4 else \
             match_homography(pr, dr, pt, dt, p)
         x0, y0, x1, y1 = _crop(poly, ref.shape)

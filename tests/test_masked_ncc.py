@@ -37,6 +37,27 @@ def test_scores_equal_opencv_masked_match_template(seed):
             assert np.unravel_index(np.nanargmax(ccoeff), ccoeff.shape) == (y, x)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_opencv_and_scipy_transforms_give_the_same_scores(seed):
+    """The default transforms (OpenCV's packed real DFT) against SciPy's real FFTs, the implementation before:
+    the same scores to float64 rounding, the same NaN windows and the same best placement."""
+    img = _scene(seed)
+    fast, before = MaskedNCC(img), MaskedNCC(img, transforms="scipy")
+    rng = np.random.default_rng(20 + seed)
+    for _ in range(4):
+        h, w = rng.integers(8, 80, 2)
+        y, x = rng.integers(0, img.shape[0] - h), rng.integers(0, img.shape[1] - w)
+        t = np.ascontiguousarray(np.rot90(img[y:y + h, x:x + w]))  # not the image's own patch
+        m = np.zeros(t.shape[:2], np.uint8)
+        cv2.ellipse(m, (t.shape[1] // 2, t.shape[0] // 2), (t.shape[1] // 2 - 1, t.shape[0] // 2 - 1), 0, 0, 360, 255, -1)
+        for a, b in zip(fast(t, m), before(t, m)):
+            assert np.array_equal(np.isnan(a), np.isnan(b))
+            assert np.nanmax(np.abs(a - b)) < 1e-12
+            assert np.nanargmax(a) == np.nanargmax(b)
+    with pytest.raises(ValueError, match="transforms must be one of"):
+        MaskedNCC(img, transforms="fftw")
+
+
 def test_grey_image_and_bad_templates():
     img = cv2.cvtColor(_scene(), cv2.COLOR_RGB2GRAY)
     ncc = MaskedNCC(img)

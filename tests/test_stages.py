@@ -375,6 +375,28 @@ def test_local_area_scale_is_the_jacobian_determinant_and_rejects_steep_perspect
     assert _plausible(steep, uv, shape)  # without the bound it passes the older checks
 
 
+def test_reference_features_are_computed_once_per_reference_and_region():
+    """The reference's SIFT + ASIFT features, memoised by content: equal to computing them afresh, the same
+    read-only arrays for an equal reference and region, others for another region."""
+    import cv2
+
+    from stages import matching
+
+    rng = np.random.default_rng(5)
+    ref = cv2.GaussianBlur((rng.random((120, 160)) * 255).astype(np.uint8), (3, 3), 0)
+    mask = np.zeros_like(ref)
+    mask[30:90, 40:120] = 255
+    p = matching.ClassicalParams()
+    direct = matching.reference_features(ref, mask, p, cv2.SIFT_create(contrastThreshold=matching.SIFT_CONTRAST_THRESHOLD))
+    first = matching.reference_features_memoised(ref, mask, p)
+    assert len(first[0]) > 20 and np.array_equal(first[0], direct[0]) and np.array_equal(first[1], direct[1])
+    assert matching.reference_features_memoised(ref.copy(), mask.copy(), p)[0] is first[0]  # by content
+    assert not first[0].flags.writeable and not first[1].flags.writeable
+    other = mask.copy()
+    other[30:60] = 0
+    assert len(matching.reference_features_memoised(ref, other, p)[0]) < len(first[0])
+
+
 def test_labels_carry_through_a_known_image_warp():
     import cv2
 

@@ -176,26 +176,13 @@ def reference_features_memoised(ref_g: np.ndarray, ref_mask: np.ndarray, p: Clas
                                 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``reference_features`` with OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``, computed once per process for
     each reference image (H, W) uint8, region mask (H, W) and the parameters it reads; read-only arrays."""
-    import hashlib
-
     import cv2
 
-    h = hashlib.sha256()
-    for a in (ref_g, ref_mask):
-        a = np.ascontiguousarray(a)
-        h.update(repr((a.shape, a.dtype.str)).encode())
-        h.update(a.tobytes())
-    h.update(repr((p.reference_upsample, p.asift_tilts, SIFT_CONTRAST_THRESHOLD)).encode())
-    key = h.digest()
+    key = _content_key(ref_g, ref_mask, extra=repr((p.reference_upsample, p.asift_tilts, SIFT_CONTRAST_THRESHOLD)))
     found = _REFERENCE_MEMO.get(key)
     if found is None:
-        pts, descs = reference_features(ref_g, ref_mask, p, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD))
-        for a in (pts, descs):
-            if a is not None:
-                a.flags.writeable = False
-        if len(_REFERENCE_MEMO) >= _REFERENCE_MEMO_SIZE:
-            _REFERENCE_MEMO.pop(next(iter(_REFERENCE_MEMO)))
-        found = _REFERENCE_MEMO[key] = (pts, descs)
+        found = _memoise(_REFERENCE_MEMO, _REFERENCE_MEMO_SIZE, key, reference_features(
+            ref_g, ref_mask, p, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD)))
     return found
 
 
@@ -256,6 +243,51 @@ def image_features(img_g: np.ndarray, sift, exclude: np.ndarray | None) -> tuple
     """SIFT keypoints (M, 2) and descriptors of the whole image, the excluded pixels left out."""
     kt, dt = sift.detectAndCompute(img_g, None if exclude is None else (exclude == 0).astype(np.uint8) * 255)
     return np.array([k.pt for k in kt]).reshape(-1, 2), dt
+
+
+# the frame's features, for the reference views matched into it one after another (fruit: 9 views)
+_IMAGE_MEMO: dict[bytes, tuple[np.ndarray, np.ndarray | None]] = {}
+_IMAGE_MEMO_SIZE = 4
+
+
+def image_features_memoised(img_g: np.ndarray, exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``image_features`` with OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``, computed once per process for each
+    image (H, W) uint8 and ``exclude`` (H, W) (or None); read-only arrays."""
+    import cv2
+
+    key = _content_key(img_g, exclude, extra=repr(SIFT_CONTRAST_THRESHOLD))
+    found = _IMAGE_MEMO.get(key)
+    if found is None:
+        found = _memoise(_IMAGE_MEMO, _IMAGE_MEMO_SIZE, key, image_features(
+            img_g, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD), exclude))
+    return found
+
+
+def _content_key(*arrays: np.ndarray | None, extra: str) -> bytes:
+    """A digest of the arrays' shapes, dtypes and bytes (None counts as itself) and of ``extra``."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in arrays:
+        if a is None:
+            h.update(b"None;")
+            continue
+        a = np.ascontiguousarray(a)
+        h.update(repr((a.shape, a.dtype.str)).encode())
+        h.update(a.tobytes())
+    h.update(extra.encode())
+    return h.digest()
+
+
+def _memoise(memo: dict, size: int, key: bytes, value: tuple[np.ndarray, np.ndarray | None]):
+    """``memo[key] = value`` with its arrays made read-only, the oldest entry forgotten past ``size``."""
+    for a in value:
+        if a is not None:
+            a.flags.writeable = False
+    if len(memo) >= size:
+        memo.pop(next(iter(memo)))
+    memo[key] = value
+    return value
 
 
 def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, centre: np.ndarray, radius: float,
@@ -337,7 +369,7 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
     ref, img_g = labels.image, _gray(image)
     ref_g = _gray(ref)
     sift = cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD)
-    pt, dt = image_features(img_g, sift, exclude)  # once per image
+    pt, dt = image_features_memoised(img_g, exclude)  # once per image and process
     f = grounding_scale(image.shape[1], p)  # NCC grounding's scale of this frame
     out = {}
     for g in labels.groups:

@@ -103,7 +103,7 @@ def triangulation(points: int = 200, views: int = 50, outliers: float = 0.3, sig
     return res
 
 
-def masked_ncc(repeats: int = 3) -> dict:
+def masked_ncc(repeats: int = 5) -> dict:
     import cv2
 
     from stages.masked_ncc import MaskedNCC

@@ -64,7 +64,8 @@ def _one(out: Path, name: str, episodes: int) -> dict:
     m = json.loads(runs[-1].read_text())
     per_stage = {s: round(m["stages"][s]["task_seconds"] / episodes, 3)
                  for s in STAGES if s in m["stages"] and m["stages"][s].get("task_seconds")}
-    rec_bytes = _bytes(root / "recordings" / DEFAULT_TASK / ".store")
+    # the recordings this run read (``ep*`` link into the store, which also keeps recordings of earlier keys)
+    rec_bytes = sum(_bytes(ep.resolve()) for ep in sorted((root / "recordings" / DEFAULT_TASK).glob("ep*"))[:episodes])
     cache_bytes = _bytes(root / "cache")
     fig = json.loads((root / "datasets" / DEFAULT_TASK / "report" / "summary.json").read_text())
     res = {"width": int(width), "fps": int(fps), "episodes": episodes, "record_wall_s": round(t_record, 1),

@@ -35,9 +35,10 @@ class _OpenCVTransforms:
         buf[:a.shape[0], :a.shape[1]] = a
         return self.cv2.dft(buf, nonzeroRows=a.shape[0])
 
-    def correlate(self, F_a: np.ndarray, F_b: np.ndarray, rows: int, cols: int) -> np.ndarray:
-        """The circular correlation of the signals of spectra ``F_a``, ``F_b`` (sum_x a(p + x) b(x)), at lags
-        (rows, cols); ``F_b`` may be a sum of products (``product``) with ``F_a`` None."""
+    def correlate(self, F_a: np.ndarray | None, F_b: np.ndarray, rows: int, cols: int) -> np.ndarray:
+        """The circular correlation sum_x a(p + x) b(x) of the signals of spectra ``F_a``, ``F_b``, at the lags
+        p in (rows, cols); with ``F_a`` None, the correlation whose spectrum ``F_b`` already is (a sum of
+        ``product``s)."""
         cv2 = self.cv2
         F = F_b if F_a is None else cv2.mulSpectrums(F_a, F_b, 0, conjB=True)
         return cv2.idft(F, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE, nonzeroRows=rows)[:rows, :cols]

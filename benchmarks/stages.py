@@ -107,22 +107,13 @@ def masked_ncc(repeats: int = 5) -> dict:
     import cv2
 
     from stages.masked_ncc import MaskedNCC
-    from stages.matching import ClassicalParams, _angles
+    from stages.matching import ClassicalParams, warped_templates
 
     rng = np.random.default_rng(0)
     img = cv2.GaussianBlur((rng.random((256, 256, 3)) * 255).astype(np.uint8), (7, 7), 0)
     tmpl = img[100:140, 90:150].copy()  # a 40 x 60 px region, as a labelled object at half resolution
     mask = np.full(tmpl.shape[:2], 255, np.uint8)
-    p = ClassicalParams()
-    h, w = tmpl.shape[:2]
-    warped = []
-    for s in p.scales:
-        side = int(np.ceil(max(h, w) * s * 1.5)) | 1
-        for a in _angles(p):
-            M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
-            M[:, 2] += (side - 1) / 2.0 - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-            warped.append((cv2.warpAffine(tmpl, M, (side, side)), cv2.warpAffine(mask, M, (side, side),
-                                                                                   flags=cv2.INTER_NEAREST)))
+    warped = [(t, m) for _, _, t, m in warped_templates(tmpl, mask, ClassicalParams())]
     ms, scores = {}, {}
     for _ in range(repeats):  # alternating, the best of each
         for name in ("scipy", "opencv"):

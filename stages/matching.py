@@ -91,6 +91,23 @@ def _translate(x: float, y: float) -> np.ndarray:
     return np.array([[1.0, 0, x], [0, 1.0, y], [0, 0, 1.0]])
 
 
+def warped_templates(tmpl: np.ndarray, mask: np.ndarray, p: ClassicalParams, rotate: bool = True):
+    """NCC grounding's search: for each of ``p.scales`` and rotation (``_angles``; 0 only unless ``rotate``),
+    yields (angle deg, M (2, 3) template px -> warped px, the warped template (side, side, ...), its warped
+    mask), turned and scaled about the template's centre into a square ``side`` px wide (odd)."""
+    import cv2
+
+    h, w = tmpl.shape[:2]
+    for s in p.scales:
+        side = int(np.ceil(max(h, w) * s * 1.5)) | 1
+        c_out = (side - 1) / 2.0
+        for a in (_angles(p) if rotate else [0.0]):
+            M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
+            M[:, 2] += c_out - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+            yield (a, M, cv2.warpAffine(tmpl, M, (side, side), flags=cv2.INTER_LINEAR),
+                   cv2.warpAffine(mask, M, (side, side), flags=cv2.INTER_NEAREST))
+
+
 def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: ClassicalParams,
                     exclude: np.ndarray | None = None, rotate: bool = True) -> list[tuple[float, np.ndarray]]:
     """Masked NCC placements of ``tmpl`` (h, w, 3) in ``image`` over rotations and scales about the
@@ -103,29 +120,22 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
 
     from .masked_ncc import MaskedNCC
 
-    h, w = tmpl.shape[:2]
     ncc = MaskedNCC(image)  # the image's spectra once, for every rotation and scale
     best: dict[float, tuple[float, np.ndarray]] = {}
-    for s in p.scales:
-        side = int(np.ceil(max(h, w) * s * 1.5)) | 1
-        c_out = (side - 1) / 2.0
-        for a in (_angles(p) if rotate else [0.0]):
-            M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(a), float(s))
-            M[:, 2] += c_out - np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-            t = cv2.warpAffine(tmpl, M, (side, side), flags=cv2.INTER_LINEAR)
-            m = cv2.warpAffine(mask, M, (side, side), flags=cv2.INTER_NEAREST)
-            if side >= min(image.shape[:2]) or m.sum() == 0:
-                continue
-            r, rc = ncc(t, m)  # OpenCV's masked TM_CCOEFF_NORMED and TM_CCORR_NORMED (stages.masked_ncc)
-            with np.errstate(invalid="ignore"):
-                r = np.maximum(r, 0) * np.clip((rc - p.colour_floor) / (1 - p.colour_floor), 0, 1)
-            r[~np.isfinite(r)] = -2.0
-            if exclude is not None:
-                half = side // 2
-                r[exclude[half:half + r.shape[0], half:half + r.shape[1]] > 0] = -2.0
-            _, mx, _, loc = cv2.minMaxLoc(r)
-            if mx > best.get(a, (-3.0,))[0]:
-                best[a] = (float(mx), _translate(*loc) @ np.vstack([M, [0, 0, 1]]))
+    for a, M, t, m in warped_templates(tmpl, mask, p, rotate):
+        side = t.shape[0]
+        if side >= min(image.shape[:2]) or m.sum() == 0:
+            continue
+        r, rc = ncc(t, m)  # OpenCV's masked TM_CCOEFF_NORMED and TM_CCORR_NORMED (stages.masked_ncc)
+        with np.errstate(invalid="ignore"):
+            r = np.maximum(r, 0) * np.clip((rc - p.colour_floor) / (1 - p.colour_floor), 0, 1)
+        r[~np.isfinite(r)] = -2.0
+        if exclude is not None:
+            half = side // 2
+            r[exclude[half:half + r.shape[0], half:half + r.shape[1]] > 0] = -2.0
+        _, mx, _, loc = cv2.minMaxLoc(r)
+        if mx > best.get(a, (-3.0,))[0]:
+            best[a] = (float(mx), _translate(*loc) @ np.vstack([M, [0, 0, 1]]))
     # the best of each 45-degree sector: an object's near-symmetries leave strong rivals there. A sector whose
     # best score is 0 holds no evidence (its "best" placement is wherever the arg-max broke a tie): left out
     sectors: dict[int, tuple[float, np.ndarray]] = {}
@@ -176,14 +186,8 @@ def reference_features_memoised(ref_g: np.ndarray, ref_mask: np.ndarray, p: Clas
                                 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``reference_features`` with OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``, computed once per process for
     each reference image (H, W) uint8, region mask (H, W) and the parameters it reads; read-only arrays."""
-    import cv2
-
     key = _content_key(ref_g, ref_mask, extra=repr((p.reference_upsample, p.asift_tilts, SIFT_CONTRAST_THRESHOLD)))
-    found = _REFERENCE_MEMO.get(key)
-    if found is None:
-        found = _memoise(_REFERENCE_MEMO, _REFERENCE_MEMO_SIZE, key, reference_features(
-            ref_g, ref_mask, p, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD)))
-    return found
+    return _memoised(_REFERENCE_MEMO, _REFERENCE_MEMO_SIZE, key, lambda sift: reference_features(ref_g, ref_mask, p, sift))
 
 
 def reference_features(ref_g: np.ndarray, ref_mask: np.ndarray, p: ClassicalParams, sift):
@@ -253,14 +257,8 @@ _IMAGE_MEMO_SIZE = 4
 def image_features_memoised(img_g: np.ndarray, exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
     """``image_features`` with OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``, computed once per process for each
     image (H, W) uint8 and ``exclude`` (H, W) (or None); read-only arrays."""
-    import cv2
-
     key = _content_key(img_g, exclude, extra=repr(SIFT_CONTRAST_THRESHOLD))
-    found = _IMAGE_MEMO.get(key)
-    if found is None:
-        found = _memoise(_IMAGE_MEMO, _IMAGE_MEMO_SIZE, key, image_features(
-            img_g, cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD), exclude))
-    return found
+    return _memoised(_IMAGE_MEMO, _IMAGE_MEMO_SIZE, key, lambda sift: image_features(img_g, sift, exclude))
 
 
 def _content_key(*arrays: np.ndarray | None, extra: str) -> bytes:
@@ -279,15 +277,21 @@ def _content_key(*arrays: np.ndarray | None, extra: str) -> bytes:
     return h.digest()
 
 
-def _memoise(memo: dict, size: int, key: bytes, value: tuple[np.ndarray, np.ndarray | None]):
-    """``memo[key] = value`` with its arrays made read-only, the oldest entry forgotten past ``size``."""
-    for a in value:
-        if a is not None:
-            a.flags.writeable = False
-    if len(memo) >= size:
-        memo.pop(next(iter(memo)))
-    memo[key] = value
-    return value
+def _memoised(memo: dict, size: int, key: bytes, compute) -> tuple[np.ndarray, np.ndarray | None]:
+    """``memo[key]``, else ``compute(sift)`` (OpenCV's SIFT at ``SIFT_CONTRAST_THRESHOLD``) kept there with its
+    arrays made read-only, the oldest entry forgotten past ``size``."""
+    found = memo.get(key)
+    if found is None:
+        import cv2
+
+        found = compute(cv2.SIFT_create(contrastThreshold=SIFT_CONTRAST_THRESHOLD))
+        for a in found:
+            if a is not None:
+                a.flags.writeable = False
+        if len(memo) >= size:
+            memo.pop(next(iter(memo)))
+        memo[key] = found
+    return found
 
 
 def local_sift_homography(pr: np.ndarray, dr: np.ndarray, img_g: np.ndarray, centre: np.ndarray, radius: float,

@@ -8,7 +8,7 @@ template costs four forward and five inverse real transforms of the image's size
 The transforms are OpenCV's by default (``cv2.dft`` / ``cv2.idft`` in float64, packed real spectra, with
 ``nonzeroRows`` telling them where the template and the wanted output lie); ``transforms="scipy"`` uses
 SciPy's ``rfft2`` / ``irfft2`` instead (the implementation before; ``make bench`` times both, and the tests
-hold them to the same scores).
+hold them to the same scores within 1e-12; on the recordings they differ in the last bits, a few 1e-15).
 
 In float64, the scores agree with OpenCV's within its own rounding (a few 1e-6; float32 transforms were
 measured at up to 2e-4, enough to reorder near-equal placements). A window with no variance under the mask

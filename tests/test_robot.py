@@ -123,3 +123,50 @@ def test_calibration_holds_in_every_evaluation_scene():
             errs.append(np.linalg.norm((s.T_world_base @ T_base_cam)[:3, 3] - s.T_world_phone[:3, 3]))
         # the phone's noisy image at a jittered pose: a few mm (exact images at the nominal pose: < 1 mm)
         assert np.median(errs) < 0.005 and max(errs) < 0.05, (task, np.round(1000 * np.array(errs), 1))
+
+
+
+def _fingers_on_a_fixed_bar(robot, pull_n: float) -> tuple[float | None, float, float]:
+    """The robot at HOME closes on a 1.6 cm bar fixed 1 cm deep between its pads; then a force of ``pull_n``
+    pulls the left finger open for 0.5 s. -> (time to close, s; the left finger's travel from its centre before
+    and after the pull, m)."""
+    import mujoco
+
+    from sim_eval.robot.franka import FINGER_CLOSED_CMD, panda_actuators, panda_body
+
+    T = dh_forward(np.array(HOME))
+    centre, along = T[:3, 3] - 0.01 * T[:3, 2], T[:3, 0]  # the bar lies across the closing axis (the TCP's y)
+    ends = " ".join(f"{v:.6f}" for v in np.r_[centre - 0.05 * along, centre + 0.05 * along])
+    xml = panda_xml(f'<geom type="capsule" size="0.008" fromto="{ends}" contype="1" conaffinity="2"/>')
+    xml = xml.replace(panda_body(), panda_body(robot=robot)).replace(panda_actuators(), panda_actuators(robot))
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.ctrl[[m.actuator(f"act_{s}_finger").id for s in ("left", "right")]] = FINGER_CLOSED_CMD
+    qa = m.jnt_qposadr[m.joint("left_finger_joint").id]
+    t_closed = None
+    for k in range(400):
+        mujoco.mj_step(m, d)
+        if t_closed is None and d.qpos[qa] < 0.0095:  # the pad reaches the bar (its radius + the pad's inset)
+            t_closed = (k + 1) * m.opt.timestep
+    before = float(d.qpos[qa])
+    d.xfrc_applied[m.body("left_finger").id, :3] = pull_n * d.xmat[m.body("hand").id].reshape(3, 3)[:, 1]
+    for _ in range(250):
+        mujoco.mj_step(m, d)
+    return t_closed, before, float(d.qpos[qa])
+
+
+def test_the_servo_fingers_yield_to_a_pull_the_grasp_holds():
+    """The default fingers press ~11 N on a 1.6 cm bar and a 20 N pull opens them; the Franka-like grasp (70 N)
+    closes within the controller's 0.6 s gripper wait, stays on the bar under a 50 N pull and yields to 100 N."""
+    from sim_eval.robot.franka import RobotParams
+
+    t, before, after = _fingers_on_a_fixed_bar(RobotParams(), 20.0)
+    assert t is not None and t < 0.6 and 0.005 < before < 0.009
+    assert after - before > 0.01, (before, after)
+    grasp = RobotParams(fingers="grasp")
+    t, before, after = _fingers_on_a_fixed_bar(grasp, 50.0)
+    assert t is not None and t < 0.6, t
+    assert 0.005 < before < 0.009  # on the bar's surface (8 mm radius, the pad 1.5 mm proud), not sunk into it
+    assert after - before < 0.0015, (before, after)
+    assert _fingers_on_a_fixed_bar(grasp, 100.0)[2] - before > 0.01

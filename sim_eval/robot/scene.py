@@ -23,7 +23,7 @@ from sim_eval.tasks.base import Layout, Task, WorldState
 from sim_eval.world.aruco import marker_png, tag_geom_xml
 from sim_eval.world.mjcf import distractor_assets, distractor_geoms, geom_xml, pose_attr, task_assets, world_xml
 
-from .franka import FINGER_MAX, HOME, panda_actuators, panda_body
+from .franka import FINGER_MAX, HOME, RobotParams, panda_actuators, panda_body
 from .phone import PhoneParams, mujoco_camera_xml
 
 # tags flat on the table, at (x, y) of the table (world) frame; their size is the black square's side. Their
@@ -52,6 +52,14 @@ class SceneConfig:
     # the phone's eye and target jittered by this much per axis; False: the fixed values above
     vary: bool = True
     phone_jitter_m: float = 0.03
+    # the robot's controllers (``franka.RobotParams``: "stiff" or "impedance"; "servo" or "grasp", its force and speed)
+    arm: str = "stiff"
+    fingers: str = "servo"
+    grasp_force_n: float = 70.0
+    grasp_speed_m_s: float = 0.1
+
+    def robot(self) -> RobotParams:
+        return RobotParams(self.arm, self.fingers, self.grasp_force_n, self.grasp_speed_m_s)
 
 
 @dataclass(frozen=True)
@@ -171,10 +179,10 @@ def build_robot_xml(task: Task, layout: Layout, cfg: SceneConfig, seed: int) -> 
     phone = mujoco_camera_xml(T_world_phone(cfg, h), cfg.phone)
     w, hh = cfg.phone.width, cfg.phone.height
     pedestal = f'<geom name="pedestal" type="box" size="0.12 0.12 {h / 2:.4f}" pos="{bx} {by} {h / 2:.4f}" rgba=".3 .3 .32 1"/>'
-    xml = world_xml(f"{task.name}_robot", h, tex_xml, tag_geoms + bodies + [panda_body(pos=(bx, by, h)), phone],
+    xml = world_xml(f"{task.name}_robot", h, tex_xml, tag_geoms + bodies + [panda_body(pos=(bx, by, h), robot=cfg.robot()), phone],
                     ld / np.linalg.norm(ld), cfg.light_diffuse, (max(w, 640), max(hh, 480)), collide=True,
                     option='<option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
-                    visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators() + own.after_worldbody)
+                    visual_extra='<map znear="0.01" zfar="10"/>', fixtures=pedestal, after_worldbody=panda_actuators(cfg.robot()) + own.after_worldbody)
     return xml, assets, own
 
 

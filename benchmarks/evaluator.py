@@ -21,7 +21,7 @@ ROWS = {"policy": ("policy", []), "shapes_off": ("policy", ["eval.shapes=false"]
 
 def run(out: Path, tasks: list[str] | None = None, splits: tuple[str, ...] = ("test", "dev"),
         rows: list[str] | None = None, workers: int | None = None) -> dict:
-    from sim_eval.robot.evaluate import ActorSpec, evaluate, params_from_sets, resolve_policy, wilson
+    from sim_eval.robot.evaluate import ActorSpec, evaluate, resolve_policy, task_params, wilson
     from sim_eval.tasks import task_names
 
     out.mkdir(parents=True, exist_ok=True)
@@ -38,7 +38,7 @@ def run(out: Path, tasks: list[str] | None = None, splits: tuple[str, ...] = ("t
                     actor = ActorSpec("replay", str(REPO / "datasets" / task / "dataset.zarr"))
                 else:
                     actor = ActorSpec(kind)
-                p = params_from_sets([f"eval.split={split}", "eval.video_episodes=0"] + sets)
+                p = task_params(REPO, task, [f"eval.split={split}", "eval.video_episodes=0"] + sets)
                 r = evaluate(task, actor, p, REPO, "local", workers, progress=False)
                 lo, hi = wilson(r["successes"], r["episodes"])
                 cells[f"{task}/{split}/{row}"] = {

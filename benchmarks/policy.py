@@ -33,7 +33,7 @@ def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> 
     from policies.inference import Policy
     from policies.train_cli import task_configs
     from policies.trainer import train
-    from sim_eval.robot.evaluate import ActorSpec, evaluate, params_from_sets
+    from sim_eval.robot.evaluate import ActorSpec, evaluate, task_params
 
     from sim_eval.tasks import task_names
 
@@ -50,7 +50,7 @@ def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> 
             cfg = json.loads((run_dir / "config.json").read_text())
             _, val = split_by_source(episodes_all, cfg["train"]["val_fraction"], cfg["train"]["seed"])
             cl = grasp_errors(Policy.load(run_dir), val)
-            r = evaluate(task, ActorSpec("policy", str(run_dir)), params_from_sets([f"eval.episodes={episodes}"]),
+            r = evaluate(task, ActorSpec("policy", str(run_dir)), task_params(REPO, task, [f"eval.episodes={episodes}"]),
                          REPO, progress=False)
             res.setdefault(task, {})[name] = {"successes": r["successes"], "episodes": r["episodes"],
                                               "wilson95": r["wilson95"], "failure_phases": r["failure_phases"],

@@ -6,6 +6,8 @@
     "episode.subsample" = 2
     [train]                          # policy.X / train.X = value: this task's training defaults, before --set
     "policy.mid_spread" = false
+    [eval]                           # eval.X / scene.X / phone.X / control.X = value: its evaluation defaults
+    "scene.arm" = "impedance"
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ class TaskSpec:
     params: dict[str, Any] = field(default_factory=dict)
     description: str = ""  # what the task is, in words (an export's task string)
     train: dict[str, Any] = field(default_factory=dict)  # policy.X / train.X -> value, before the user's --set
+    eval: dict[str, Any] = field(default_factory=dict)  # eval.X / scene.X / phone.X / control.X -> value, the same
 
     def param_sets(self) -> list[str]:
         return _as_sets(self.params)
@@ -54,6 +57,10 @@ class TaskSpec:
     def train_sets(self) -> list[str]:
         """This task's training defaults as ``--set`` strings (the user's own --set come after and win)."""
         return _as_sets(self.train)
+
+    def eval_sets(self) -> list[str]:
+        """This task's evaluation defaults (the robot's setup for it) as ``--set`` strings, before the user's."""
+        return _as_sets(self.eval)
 
 
 def _as_sets(table: dict[str, Any]) -> list[str]:
@@ -70,15 +77,20 @@ def load_task(layout: Layout, task: str) -> TaskSpec:
         raise FileNotFoundError(f"no task spec {path}; known tasks: {known}")
     with open(path, "rb") as f:
         doc = tomllib.load(f)
-    unknown = set(doc) - {"dag", "simulated", "params", "description", "train"}
+    unknown = set(doc) - {"dag", "simulated", "params", "description", "train", "eval"}
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
     train = dict(doc.get("train", {}))
     bad = sorted(k for k in train if k.split(".", 1)[0] not in ("policy", "train"))
     if bad:
         raise ValueError(f"{path}: [train] keys must be policy.X or train.X, got {bad}")
+    evals = dict(doc.get("eval", {}))
+    bad = sorted(k for k in evals if k.split(".", 1)[0] not in ("eval", "scene", "phone", "control"))
+    if bad:
+        raise ValueError(f"{path}: [eval] keys must be eval.X, scene.X, phone.X or control.X, got {bad}")
     return TaskSpec(name=task, dag=doc.get("dag", DEFAULT_DAG), simulated=bool(doc.get("simulated", True)),
-                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")), train=train)
+                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")), train=train,
+                    eval=evals)
 
 
 def task_train_sets(root: Path, task: str) -> list[str]:
@@ -87,3 +99,11 @@ def task_train_sets(root: Path, task: str) -> list[str]:
     if not (layout.dataset_dir(task) / "task.toml").exists():
         return []
     return load_task(layout, task).train_sets()
+
+
+def task_eval_sets(root: Path, task: str) -> list[str]:
+    """``datasets/<task>/task.toml``'s [eval] defaults as --set strings; none for a task without a spec."""
+    layout = Layout(Path(root))
+    if not (layout.dataset_dir(task) / "task.toml").exists():
+        return []
+    return load_task(layout, task).eval_sets()

@@ -86,7 +86,7 @@ def test_controls_that_must_fail_fail_and_the_whole_oracle_succeeds():
     from sim_eval.robot.actors import NoopActor, OracleActor
 
     for task in ("bread", "oven", "fruit"):
-        assert _run(task, lambda s: OracleActor(s, 10.0))["success"], task
+        assert _run(task, lambda s: OracleActor(s))["success"], task
         r = _run(task, lambda s: NoopActor(s, 10.0))
         assert not r["success"] and r["phase"] == "never closed the gripper", (task, r["reason"])
     # the slice lifted and never released; the fruit held over the bowl
@@ -108,7 +108,7 @@ def test_the_book_goes_in_only_when_it_is_seated_in_the_slot():
     from sim_eval.tasks import get_task
     from sim_eval.tasks.base import WorldState
 
-    assert _run("book", lambda s: OracleActor(s, 10.0))["success"]
+    assert _run("book", lambda s: OracleActor(s))["success"]
     r = _run("book", lambda s: NoopActor(s, 10.0))
     assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
     r = _run("book", lambda s: _Stopped(s, 5))  # carried over the slot, never lowered nor released
@@ -142,7 +142,7 @@ def test_the_board_counts_as_swept_only_when_the_crumbs_reach_its_far_end():
     from sim_eval.tasks.base import WorldState
     from sim_eval.tasks.broom import BOARD_HX, BOARD_HY, BOARD_T, CRUMB_XY, CRUMBS
 
-    r = _run("broom", lambda s: OracleActor(s, 10.0))
+    r = _run("broom", lambda s: OracleActor(s))
     assert r["success"], r["reason"]
     r = _run("broom", lambda s: NoopActor(s, 10.0))
     assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
@@ -277,7 +277,7 @@ def test_the_board_counts_as_wiped_only_when_most_ink_is_gone_and_the_board_stay
     from sim_eval.tasks.base import WorldState
     from sim_eval.tasks.erase import INK, INK_Z, N_INK, WIPED_Z
 
-    r = _run("erase", lambda s: OracleActor(s, 10.0))
+    r = _run("erase", lambda s: OracleActor(s))
     assert r["success"], r["reason"]
     r = _run("erase", lambda s: NoopActor(s, 10.0))
     assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]
@@ -407,7 +407,7 @@ def test_the_towel_counts_as_folded_only_when_its_near_edge_lies_on_its_far_edge
     from sim_eval.tasks.base import Waypoint, WorldState
     from sim_eval.tasks.towel import GRID, far_edge_start
 
-    r = _run("towel", lambda s: OracleActor(s, 10.0))
+    r = _run("towel", lambda s: OracleActor(s))
     assert r["success"], r["reason"]
     r = _run("towel", lambda s: NoopActor(s, 10.0))
     assert not r["success"] and r["phase"] == "never closed the gripper", r["reason"]

@@ -92,12 +92,28 @@ def test_scripted_oracle_succeeds_in_physics():
     from sim_eval.robot.rollout import EvalParams, run_episode
 
     p = EvalParams(video_episodes=0)
-    r = run_episode("bread", 0, p, lambda s: OracleActor(s, p.control.control_hz), ROOT / "datasets/bread/labels.json")
+    r = run_episode("bread", 0, p, lambda s: OracleActor(s, p.control), ROOT / "datasets/bread/labels.json")
     assert r["success"], r["reason"]
     assert r["phase"] == "success" and r["object_rise_cm"] > 3  # the slice was carried, not pushed
     # from the phone's noisy, blurred image at a jittered pose (exact images at the former fixed pose: < 1 mm)
     assert r["calibration"]["position_mm"] < 15 and r["calibration"]["rotation_deg"] < 1
     assert r["ik_error_mm_p95"] < 2.0
+
+
+def test_the_paced_oracle_opens_the_oven_with_the_compliant_arm():
+    """The oven's setup (task.toml [eval]: the joint impedance arm) on a `dev` scene where the oracle's timed
+    pull, played one command per control step, outran the arm and left the door at 57 deg: paced, it opens it."""
+    import dataclasses
+
+    from sim_eval.robot.actors import OracleActor
+    from sim_eval.robot.evaluate import task_params
+    from sim_eval.robot.rollout import run_episode
+
+    p = dataclasses.replace(task_params(ROOT, "oven", ["eval.points=privileged", "eval.split=dev"]), video_episodes=0)
+    assert p.scene.arm == "impedance"
+    r = run_episode("oven", 0, p, lambda s: OracleActor(s, p.control), ROOT / "datasets/oven/labels.json")
+    assert r["success"], r["reason"]
+    assert r["joint_max_deg"]["oven/door"] > 65  # 60 is the success line; unpaced the door ended at 57
 
 
 def _bread_store(path: Path, n_src: int = 6, T: int = 25) -> None:

@@ -1,4 +1,5 @@
-"""A task's training defaults (``[train]`` in datasets/<task>/task.toml) enter before the user's --set."""
+"""A task's training and evaluation defaults (``[train]``, ``[eval]`` in datasets/<task>/task.toml) enter before
+the user's --set."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -38,3 +39,19 @@ def test_the_shipped_specs_train_fruit_without_the_spread_term_and_bread_with_it
     assert parse_sets(task_train_sets(ROOT, "fruit"))[0].mid_spread is False
     assert parse_sets(task_train_sets(ROOT, "bread"))[0].mid_spread is True
     assert task_train_sets(ROOT / "no-such-root", "fruit") == []
+
+
+def test_eval_table_sets_the_robot_and_the_users_set_wins(tmp_path):
+    from sim_eval.robot.evaluate import task_params
+
+    root = _spec(tmp_path, '[eval]\n"scene.arm" = "impedance"\n"control.max_wait_steps" = 7\n')
+    p = task_params(root, "toy", [])
+    assert p.scene.arm == "impedance" and p.control.max_wait_steps == 7
+    assert task_params(root, "toy", ["scene.arm=stiff"]).scene.arm == "stiff"  # as `egozero eval --set` appends
+    assert task_params(tmp_path / "elsewhere", "toy", []).scene.arm == "stiff"  # no spec: the defaults
+
+
+def test_an_eval_key_outside_the_eval_scopes_is_refused_naming_the_file(tmp_path):
+    root = _spec(tmp_path, '[eval]\n"train.steps" = 9\n')
+    with pytest.raises(ValueError, match=r"task\.toml.*train\.steps"):
+        load_task(Layout(root), "toy")

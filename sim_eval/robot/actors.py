@@ -64,16 +64,42 @@ class NoopActor:
 
 
 class OracleActor(_ScriptedActor):
+    """The task's scripted plan (``oracle.plan``), one interpolated command per control step, paced to the arm
+    as the policy's actions are (``control.Pacer``): the next command once the arm is within ``advance_tol_m``
+    of the last, or after ``max_wait_steps``. Unpaced, a compliant arm (``scene.arm=impedance``) fell behind the
+    oven's timed pull and let go of the door part way (`dev` 20/30)."""
+
     name = "oracle"
 
-    def __init__(self, scene: RobotScene, control_hz: float):
+    def __init__(self, scene: RobotScene, control: ControlParams | None = None):
         from .oracle import interpolate, plan
 
-        self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), control_hz)
-        self.i = 0
+        c = control or ControlParams()
+        self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), c.control_hz)
+        self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
+        self.i, self.done = 0, False
 
     def reset(self, obs: Observation) -> None:
-        self.i = 0
+        self.i, self.done = 0, False
+        self.pacer.reset()
+
+    def observe(self, T_world_tcp: np.ndarray) -> None:
+        self.pacer.observe(T_world_tcp)
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        if self.pacer.hold():
+            return self.pacer.last
+        if self.i >= len(self.cmds):  # every command played and the last one reached (or waited out)
+            self.done = True
+            return self.pacer.last
+        return self.pacer.sent(_ScriptedActor.act(self))
+
+    def horizon(self) -> int:
+        return (self.pacer.max_wait_steps + 1) * len(self.cmds) + 1
+
+    def finished(self) -> bool:
+        """Every command played and the last one reached (the rollout then lets the scene settle)."""
+        return self.done
 
 
 class PolicyActor:

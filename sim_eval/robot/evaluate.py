@@ -51,7 +51,7 @@ class ActorSpec:
         from .actors import OracleActor, PolicyActor
 
         if self.kind == "oracle":
-            return lambda scene, p: OracleActor(scene, p.control.control_hz)
+            return lambda scene, p: OracleActor(scene, p.control)
         if self.kind == "noop":
             from .actors import NoopActor
 
@@ -296,6 +296,13 @@ def params_from_sets(sets: list[str], base: EvalParams | None = None) -> EvalPar
     return apply_fields(base or EvalParams(), flat, "eval")
 
 
+def task_params(root: Path, task: str, sets: list[str]) -> EvalParams:
+    """EvalParams of ``task`` under project ``root``: its task.toml [eval] defaults, then ``sets``."""
+    from pipeline.tasks import task_eval_sets
+
+    return params_from_sets(task_eval_sets(root, task) + list(sets))
+
+
 def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: list[str], progress: bool) -> Path:
     if checkpoint:
         run = Path(checkpoint)
@@ -315,7 +322,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     layout = Layout.from_env(args.root)
     root = layout.root
-    p = params_from_sets(args.sets)
+    p = task_params(root, args.task, args.sets)
     if args.episodes is not None:
         p = dataclasses.replace(p, episodes=args.episodes)
     if args.split is not None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluate import ActorSpec, evaluate, params_from_sets, wilson
+from .evaluate import ActorSpec, evaluate, params_from_sets, task_params, wilson
 
 
 
@@ -84,7 +84,7 @@ def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str
     for task in tasks:
         for row in rows:
             actor = actor_for(row, root, task, progress)
-            p = params_from_sets(base_sets + [f"eval.points={row.points}"])
+            p = task_params(root, task, base_sets + [f"eval.points={row.points}"])
             p = dataclasses.replace(p, episodes=episodes or p.episodes, video_episodes=min(p.video_episodes, 1))
             r = evaluate(task, actor, p, root, scheduler, workers, progress=progress)
             lo, hi = wilson(r["successes"], r["episodes"])

@@ -18,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_DAG = "stages.dag:build"
+# the --set scopes each task.toml table may hold
+TABLE_SCOPES = {"train": ("policy", "train"), "eval": ("eval", "scene", "phone", "control")}
 
 
 @dataclass
@@ -80,30 +82,29 @@ def load_task(layout: Layout, task: str) -> TaskSpec:
     unknown = set(doc) - {"dag", "simulated", "params", "description", "train", "eval"}
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
-    train = dict(doc.get("train", {}))
-    bad = sorted(k for k in train if k.split(".", 1)[0] not in ("policy", "train"))
-    if bad:
-        raise ValueError(f"{path}: [train] keys must be policy.X or train.X, got {bad}")
-    evals = dict(doc.get("eval", {}))
-    bad = sorted(k for k in evals if k.split(".", 1)[0] not in ("eval", "scene", "phone", "control"))
-    if bad:
-        raise ValueError(f"{path}: [eval] keys must be eval.X, scene.X, phone.X or control.X, got {bad}")
+    tables = {}
+    for table, scopes in TABLE_SCOPES.items():
+        tables[table] = dict(doc.get(table, {}))
+        bad = sorted(k for k in tables[table] if k.split(".", 1)[0] not in scopes)
+        if bad:
+            raise ValueError(f"{path}: [{table}] keys must be {' or '.join(s + '.X' for s in scopes)}, got {bad}")
     return TaskSpec(name=task, dag=doc.get("dag", DEFAULT_DAG), simulated=bool(doc.get("simulated", True)),
-                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")), train=train,
-                    eval=evals)
+                    params=dict(doc.get("params", {})), description=str(doc.get("description", "")),
+                    train=tables["train"], eval=tables["eval"])
 
 
 def task_train_sets(root: Path, task: str) -> list[str]:
     """``datasets/<task>/task.toml``'s [train] defaults as --set strings; none for a task without a spec."""
-    layout = Layout(Path(root))
-    if not (layout.dataset_dir(task) / "task.toml").exists():
-        return []
-    return load_task(layout, task).train_sets()
+    return _spec_sets(root, task, TaskSpec.train_sets)
 
 
 def task_eval_sets(root: Path, task: str) -> list[str]:
     """``datasets/<task>/task.toml``'s [eval] defaults as --set strings; none for a task without a spec."""
+    return _spec_sets(root, task, TaskSpec.eval_sets)
+
+
+def _spec_sets(root: Path, task: str, sets) -> list[str]:
     layout = Layout(Path(root))
     if not (layout.dataset_dir(task) / "task.toml").exists():
         return []
-    return load_task(layout, task).eval_sets()
+    return sets(load_task(layout, task))

@@ -14,7 +14,7 @@ import numpy as np
 from geometry import se3
 from sim_eval.tasks import get_task
 
-from .control import ControlParams, Pacer, ReleaseLatch, Retargeter, tcp_from_action
+from .control import ControlParams, PacedPlayback, Pacer, ReleaseLatch, Retargeter, tcp_from_action
 from .perception import PhonePoints
 from .scene import RobotScene
 
@@ -63,7 +63,7 @@ class NoopActor:
         return self.horizon_steps
 
 
-class OracleActor(_ScriptedActor):
+class OracleActor(PacedPlayback):
     """The task's scripted plan (``oracle.plan``), one interpolated command per control step, paced to the arm
     as the policy's actions are (``control.Pacer``): the next command once the arm is within ``advance_tol_m``
     of the last, or after ``max_wait_steps``. Unpaced, a compliant arm (``scene.arm=impedance``) fell behind the
@@ -77,29 +77,19 @@ class OracleActor(_ScriptedActor):
         c = control or ControlParams()
         self.cmds = interpolate(scene.T_world_tcp(), False, plan(scene, scene.T_world_tcp()), c.control_hz)
         self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
-        self.i, self.done = 0, False
+        self.start()
 
     def reset(self, obs: Observation) -> None:
-        self.i, self.done = 0, False
-        self.pacer.reset()
+        self.start()
 
-    def observe(self, T_world_tcp: np.ndarray) -> None:
-        self.pacer.observe(T_world_tcp)
+    def count(self) -> int:
+        return len(self.cmds)
 
-    def act(self) -> tuple[np.ndarray, bool]:
-        if self.pacer.hold():
-            return self.pacer.last
-        if self.i >= len(self.cmds):  # every command played and the last one reached (or waited out)
-            self.done = True
-            return self.pacer.last
-        return self.pacer.sent(_ScriptedActor.act(self))
+    def command(self, i: int) -> tuple[np.ndarray, bool]:
+        return self.cmds[i]
 
     def horizon(self) -> int:
         return (self.pacer.max_wait_steps + 1) * len(self.cmds) + 1
-
-    def finished(self) -> bool:
-        """Every command played and the last one reached (the rollout then lets the scene settle)."""
-        return self.done
 
 
 class PolicyActor:

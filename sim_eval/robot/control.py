@@ -187,6 +187,43 @@ class Pacer:
         return cmd
 
 
+class PacedPlayback:
+    """An open-loop stream of ``count()`` TCP commands (``command(i)`` -> (T_world_tcp, closed)) played through a
+    ``Pacer``; ``finished`` once every command was played and the last reached (or waited out). The replay and
+    the scripted oracle play this way; subclasses set ``self.pacer`` and call ``start()`` in their ``reset``."""
+
+    pacer: Pacer
+
+    def count(self) -> int:
+        raise NotImplementedError
+
+    def command(self, i: int) -> tuple[np.ndarray, bool]:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        self.i, self.done = 0, False
+        self.pacer.reset()
+
+    def observe(self, T_world_tcp: np.ndarray) -> None:
+        """The TCP where the arm is now (the rollout calls this before each ``act``)."""
+        self.pacer.observe(T_world_tcp)
+
+    def act(self) -> tuple[np.ndarray, bool]:
+        if self.pacer.hold():
+            return self.pacer.last
+        if self.i >= self.count():  # every command played and the last one reached (or waited out)
+            self.done = True
+            return self.pacer.last
+        cmd = self.command(self.i)
+        self.i += 1
+        return self.pacer.sent(cmd)
+
+    def finished(self) -> bool:
+        """Every command played and the last one reached (the rollout then lets the scene settle), as the
+        policy's actor ends."""
+        return self.done
+
+
 class Controller:
     """Drives a ``RobotScene``: ``step(T_world_tcp, closed)`` runs one control period (IK, then the
     position servos tracking the joint targets, interpolated over the period, with physics). A change of the

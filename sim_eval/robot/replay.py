@@ -14,7 +14,7 @@ from geometry import se3
 from sim_eval.tasks import get_task
 from sim_eval.tasks.base import Layout
 
-from .control import Pacer, Retargeter
+from .control import PacedPlayback, Pacer, Retargeter
 
 
 def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "dataset.zarr"):
@@ -44,7 +44,7 @@ def demo_scene(root: Path, task: str, episode_id: str, store_name: str = "datase
     return Layout(float(demo["table_height"]), poses, target=demo.get("target")), actions, gt["T_world_cam"][j[0]]
 
 
-class ReplayActor:
+class ReplayActor(PacedPlayback):
     """Plays a demonstration's actions open-loop, paced to the arm (``control.Pacer``): the next action once
     the TCP is within ``advance_tol_m`` of the last command, or after ``max_wait_steps`` control steps. Played
     at the recording's rate, the command ran up to 14 cm ahead of the arm while it pulled the oven door, the
@@ -60,32 +60,19 @@ class ReplayActor:
         self.pacer = Pacer(advance_tol_m, max_wait_steps)
 
     def reset(self, obs) -> None:
-        self.obs, self.i, self.done = obs, 0, False
+        self.obs = obs
+        self.start()
         self.retarget = Retargeter.for_observation(self.spec, obs)
-        self.pacer.reset()
         T_base_cam0 = se3.inv(obs.T_world_base) @ self.T_world_cam0
         tips = se3.apply(T_base_cam0, np.stack([self.actions[:, :3], self.actions[:, 3:6]], 1))  # (T, 2, 3)
         self.actions_base = np.concatenate([tips[:, 0], tips[:, 1], self.actions[:, 6:7]], 1)
 
-    def observe(self, T_world_tcp: np.ndarray) -> None:
-        """The TCP where the arm is now (the rollout calls this before each ``act``)."""
-        self.pacer.observe(T_world_tcp)
+    def count(self) -> int:
+        return len(self.actions_base)
 
-    def act(self):
-        if self.pacer.hold():
-            return self.pacer.last
-        if self.i >= len(self.actions_base):  # every action played and the last one reached (or waited out)
-            self.done = True
-            return self.pacer.last
-        a = self.actions_base[self.i]
-        self.i += 1
-        T, closed = self.retarget(a)
-        return self.pacer.sent((self.obs.T_world_base @ T, closed))
-
-    def finished(self) -> bool:
-        """Every action played and the last one reached (the rollout then lets the scene settle), as the
-        policy's actor ends."""
-        return self.done
+    def command(self, i: int) -> tuple[np.ndarray, bool]:
+        T, closed = self.retarget(self.actions_base[i])
+        return self.obs.T_world_base @ T, closed
 
     def horizon(self) -> int:
         return (self.pacer.max_wait_steps + 1) * len(self.actions) + 10  # every action played, however long each waits

@@ -53,10 +53,10 @@ class SceneConfig:
     vary: bool = True
     phone_jitter_m: float = 0.03
     # the robot's controllers (``franka.RobotParams``: "stiff" or "impedance"; "servo" or "grasp", its force and speed)
-    arm: str = "stiff"
-    fingers: str = "servo"
-    grasp_force_n: float = 70.0
-    grasp_speed_m_s: float = 0.1
+    arm: str = RobotParams.arm
+    fingers: str = RobotParams.fingers
+    grasp_force_n: float = RobotParams.grasp_force_n
+    grasp_speed_m_s: float = RobotParams.grasp_speed_m_s
 
     def robot(self) -> RobotParams:
         return RobotParams(self.arm, self.fingers, self.grasp_force_n, self.grasp_speed_m_s)

@@ -2,7 +2,7 @@
 own parameters.
 
     @register("tracking", "lucas_kanade", params=LucasKanadeParams)
-    def lucas_kanade(frames, uv0, occluded, params, object_radius_px): ...
+    def lucas_kanade(frames, uv0, occluded, params, object_radius_px, object_region_uv0=None): ...
 
 A stage selects one by name (``tracking.backend=...``) and passes it ``backend_params`` (a dict, validated
 against the backend's own dataclass, whose defaults the stage's key records). The classical backends
@@ -12,7 +12,8 @@ group ``egozero.backends`` (``name = "module:function"``), loaded the first time
 Interfaces (see each kind's module):
 - ``correspondence``: ``match(labels, image, params, exclude, further_view) -> {group: GroupMatch}``
   (``stages.matching``);
-- ``tracking``: ``track(frames, uv0, occluded, params, object_radius_px) -> (uv (N, F, 2), visible (N, F))``
+- ``tracking``: ``track(frames, uv0, occluded, params, object_radius_px, object_region_uv0=None) -> (uv (N, F, 2),
+  visible (N, F))``
   (``stages.tracking``).
 """
 from __future__ import annotations

@@ -7,8 +7,10 @@ then refined by its reference patch, warped by the group's homography (``refine_
 paper: a planar map misplaces points off its plane).
 
 Stage outputs: uv0 (N, 2) first-frame pixels, confidence (N,), object_radius_px (N,) the apparent radius
-of each point's object, ordered as ``attrs["point_names"]`` (for prompt-chosen objects, e.g. fruit, the
-named object first as ``target/...``).
+of each point's object, region_uv0 (N, P, 2) the outline of each point's object in the first frame (its
+labelled region carried by the group's homography; NaN-padded to the longest outline, all NaN where the
+group was not found), ordered as ``attrs["point_names"]`` (for prompt-chosen objects, e.g. fruit, the named
+object first as ``target/...``).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -131,11 +134,22 @@ def select_view(candidates: list[tuple[int, Labels, GroupMatch]], group: str, im
     return candidates[int(np.argmax(scores))]
 
 
+class MappedLabels(NamedTuple):
+    """The labels found in one image, in ``labels.point_names`` order."""
+
+    uv: np.ndarray  # (N, 2) pixels, NaN where the group was not found
+    confidence: np.ndarray  # (N,)
+    diag: dict  # per group: how it was found, its confidence
+    radius_px: np.ndarray  # (N,) the apparent radius of each point's object region
+    region_uv: np.ndarray  # (N, P, 2) each point's object region (outline) in the image, NaN-padded
+
+
 def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
-               exclude: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
+               exclude: np.ndarray | None = None) -> MappedLabels:
     """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
-    per-group diagnostics, and the apparent radius (N,) of each point's region in pixels. A group that
-    further reference views label is matched from each, and the best view's match is kept."""
+    per-group diagnostics, the apparent radius (N,) of each point's region in pixels and that region's
+    outline. A group that further reference views label is matched from each, and the best view's match is
+    kept."""
     backend = backends.get("correspondence", p.backend)
     bp = backend.params(p.backend_params)
     import cv2
@@ -155,6 +169,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     uv = np.full((len(labels.point_names), 2), np.nan)
     conf = np.zeros(len(labels.point_names))
     radius = np.full(len(labels.point_names), np.nan)
+    regions: dict[int, np.ndarray] = {}
     diag = {}
     for g, pts in labels.groups.items():
         k, view, m = select_view(matched[g], g, img_u8, exclude) if matched[g] else failed[g]
@@ -167,9 +182,15 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
         uv[idx] = apply_homography(m.W, np.array([view.points[n] for n in pts]))
         uv[idx] += refine_points(ref_gs[k], m.W, img_g, uv[idx], p, exclude)
         conf[idx] = m.confidence
-        area = abs(cv2.contourArea(apply_homography(m.W, view.regions[g]).astype(np.float32)))
+        outline = apply_homography(m.W, view.regions[g])
+        area = abs(cv2.contourArea(outline.astype(np.float32)))
         radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
-    return uv, conf, diag, radius
+        regions.update({i: outline for i in idx})
+    P = max((len(r) for r in regions.values()), default=1)
+    region_uv = np.full((len(labels.point_names), P, 2), np.nan)
+    for i, r in regions.items():
+        region_uv[i, :len(r)] = r
+    return MappedLabels(uv, conf, diag, radius, region_uv)
 
 
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
@@ -188,10 +209,11 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag, radius = map_labels(labels, image, params, exclude)
+    uv, conf, diag, radius, region_uv = map_labels(labels, image, params, exclude)
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]
-    return Output(arrays={"uv0": uv[idx], "confidence": conf[idx], "object_radius_px": radius[idx]},
+    return Output(arrays={"uv0": uv[idx], "confidence": conf[idx], "object_radius_px": radius[idx],
+                          "region_uv0": region_uv[idx]},
                   attrs={"point_names": dst, "label_names": src, "groups": diag, "labels": path.name},
                   drop=(f"correspondence not found for {weak} (confidence < {params.min_confidence})" if weak else None))

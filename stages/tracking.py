@@ -5,8 +5,13 @@ point tracked from the last frame where it was seen (so that it is picked up aga
 kept only if a backward track returns within ``fb_px`` of where it started. A visibility mask removes points
 covered by the hand: the fused hand's bones, projected into each frame and drawn ``hand_radius_m`` thick.
 
-A backend is one function ``track(frames, uv0, occluded, p, object_radius_px) -> (uv (N, F, 2), visible (N, F))``; another
-(CoTracker3) registers in ``stages.backends`` and is chosen by ``TrackingParams.backend``.
+A small object (apparent radius up to ``whole_object_max_radius_px``; off by default) is aligned as a whole:
+its refinement template is the object's whole region in the first frame, and only the pixels inside the
+region count (OpenCV's masked ECC). A patch around a point near such an object's outline is part background,
+which moves otherwise (parallax), and a patch bounded by the object's size holds little texture.
+
+A backend is one function ``track(frames, uv0, occluded, p, object_radius_px, object_region_uv0) -> (uv (N, F, 2),
+visible (N, F))``; another (CoTracker3) registers in ``stages.backends`` and is chosen by ``TrackingParams.backend``.
 
 Outputs: uv (N, F, 2) pixels (NaN where not visible) · visible (N, F) · frames (F,) episode frame indices,
 starting at 0 · hand_mask_frac (F,) fraction of the image the hand covers. Attributes: point_names.
@@ -40,6 +45,9 @@ class LucasKanadeParams:
     patch_px: int = 13  # refinement patch at 512 px width (31 before: its parallax drifted points 3D-wrong)
     min_ecc: float = 0.8  # a refinement correlating less with the first frame is not used
     max_refine_shift_px: float = 3.0
+    # objects of at most this apparent radius (px at 512 px width) are aligned as a whole, masked to their
+    # region (not in the paper; 0 = never). Set per task (a fruit: 4-12 px, its bowl 25-46 px)
+    whole_object_max_radius_px: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -68,16 +76,46 @@ def window_sizes(p: LucasKanadeParams, width: int, N: int, object_radius_px: np.
     return win
 
 
+def object_templates(p: LucasKanadeParams, width: int, uv0: np.ndarray, object_radius_px: np.ndarray | None,
+                     object_region_uv0: np.ndarray | None) -> list[np.ndarray | None]:
+    """Per point (N), the masked template of a small object (``whole_object_max_radius_px``): a uint8 mask
+    (2 h + 1, 2 h + 1) centred on the point's pixel ``round(uv0)``, 255 inside the object's region
+    ``object_region_uv0`` (N, P, 2; NaN-padded), its half-size h reaching the region's farthest vertex
+    (at least the refinement patch's); None where the point's object is larger, unknown, or the option off."""
+    import cv2
+
+    out: list[np.ndarray | None] = [None] * len(uv0)
+    if not p.whole_object_max_radius_px or object_radius_px is None or object_region_uv0 is None:
+        return out
+    limit = p.whole_object_max_radius_px * width / 512.0
+    half0 = int(round(p.patch_px * width / 512.0)) // 2
+    for n in range(len(uv0)):
+        poly = np.asarray(object_region_uv0[n], float)
+        poly = poly[np.isfinite(poly).all(1)]
+        if not (np.isfinite(object_radius_px[n]) and object_radius_px[n] <= limit and len(poly) >= 3
+                and np.isfinite(uv0[n]).all()):
+            continue
+        x0, y0 = np.round(uv0[n]).astype(int)
+        h = max(half0, int(np.ceil(np.linalg.norm(poly - uv0[n], axis=1).max())) + 1)
+        mask = np.zeros((2 * h + 1, 2 * h + 1), np.uint8)
+        cv2.fillPoly(mask, [np.round((poly - [x0 - h, y0 - h]) * 8).astype(np.int32)], 255, shift=3)
+        out[n] = mask
+    return out
+
+
 @register("tracking", "lucas_kanade", params=LucasKanadeParams)
 def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: LucasKanadeParams,
-                 object_radius_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 object_radius_px: np.ndarray | None = None,
+                 object_region_uv0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """frames (F, H, W, 3) RGB (an array, or a ``FrameSequence`` decoding from the recording: iterated once,
     in order), uv0 (N, 2), occluded (F, H, W) -> uv (N, F, 2), visible (N, F).
-    ``object_radius_px`` (N,): the apparent size of each point's object (bounds its window)."""
+    ``object_radius_px`` (N,): the apparent size of each point's object (bounds its window);
+    ``object_region_uv0`` (N, P, 2): its outline in the first frame (NaN-padded; small objects' templates)."""
     import cv2
 
     F, N = len(frames), len(uv0)
     wins = window_sizes(p, frames.shape[2], N, object_radius_px)
+    templates = object_templates(p, frames.shape[2], uv0, object_radius_px, object_region_uv0)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
     gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
     uv = np.full((N, F, 2), np.nan)
@@ -107,7 +145,7 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: L
                     uv[n, t], vis[n, t] = q[k], True
         if p.refine:
             r, okr, A = refine_to_first(gray[0], gray[t], np.where(ok0[:, None], uv0, 0.0), np.nan_to_num(uv[:, t]),
-                                        vis[:, t].copy(), p, A, wins)
+                                        vis[:, t].copy(), p, A, wins, templates)
             uv[:, t] = np.where(okr[:, None], r, np.nan)
             vis[:, t] = okr
         for n in np.nonzero(vis[:, t])[0]:
@@ -117,11 +155,13 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: L
 
 def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np.ndarray, vis: np.ndarray,
                     p: LucasKanadeParams, A_prev: np.ndarray | None = None,
-                    max_patch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    max_patch: np.ndarray | None = None,
+                    templates: list[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine tracked points uv (N, 2) in ``gray`` against patches of the first frame ``gray0`` around uv0
     (N, 2) with an affine ECC (initialised at the tracked point, with the previous frame's linear part
     ``A_prev`` (N, 2, 2)). Chained optical flow drifts; this alignment to the first frame does not.
-    Returns the refined uv, the refined visibility and the linear parts."""
+    ``templates`` (N; ``object_templates``): where not None, the point's patch is that mask's size and only
+    its pixels count. Returns the refined uv, the refined visibility and the linear parts."""
     import cv2
 
     N = len(uv0)
@@ -132,10 +172,12 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     out, ok = uv.copy(), vis.copy()
     A = np.repeat(np.eye(2)[None], N, 0) if A_prev is None else A_prev.copy()
     g = gray.astype(np.float32)
+    everywhere = None  # the input image's mask for the masked ECC: all of it
     for n in range(N):
         if not vis[n]:
             continue
-        half = int(halves[n])
+        tmask = templates[n] if templates is not None else None
+        half = int(halves[n]) if tmask is None else (len(tmask) - 1) // 2
         x0, y0 = np.round(uv0[n]).astype(int)
         if x0 - half < 0 or y0 - half < 0 or x0 + half >= gray0.shape[1] or y0 + half >= gray0.shape[0]:
             continue  # too close to the border for a full patch: keep the flow estimate
@@ -145,9 +187,14 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
         M = np.zeros((2, 3), np.float32)
         M[:, :2] = A[n]
         M[:, 2] = uv[n] - A[n] @ c
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
         try:
-            cc, M = cv2.findTransformECC(tmpl, g, M, cv2.MOTION_AFFINE,
-                                         (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4), None, 1)
+            if tmask is None:
+                cc, M = cv2.findTransformECC(tmpl, g, M, cv2.MOTION_AFFINE, crit, None, 1)
+            else:
+                if everywhere is None:
+                    everywhere = np.full(g.shape, 255, np.uint8)
+                cc, M = _masked_ecc()(tmpl, g, tmask, everywhere, M, cv2.MOTION_AFFINE, crit, 1)
         except cv2.error:
             continue  # no refinement: the flow estimate stands (the epipolar filter and RANSAC judge it)
         q = M[:, :2] @ c + M[:, 2]
@@ -156,6 +203,16 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
             continue  # the patch changed too much (an edge point, parallax behind it): keep the flow estimate
         out[n], A[n] = q, M[:, :2]
     return out, ok, A
+
+
+def _masked_ecc():
+    import cv2
+
+    fn = getattr(cv2, "findTransformECCWithMask", None)
+    if fn is None:
+        raise RuntimeError(f"tracking: whole_object_max_radius_px needs OpenCV's findTransformECCWithMask "
+                           f"(OpenCV 5 has it; this is {cv2.__version__})")
+    return fn
 
 
 @stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams,
@@ -179,7 +236,8 @@ def tracking(inputs, params: TrackingParams) -> Output:
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
     frames = FrameSequence(Path(inputs.source.path), ing["frame_index"][:F], *ing.attrs["image_size"])  # decoded as used
-    uv, vis = backend.fn(frames, uv0, masks, backend.params(params.backend_params), co["object_radius_px"])
+    uv, vis = backend.fn(frames, uv0, masks, backend.params(params.backend_params), co["object_radius_px"],
+                         object_region_uv0=co["region_uv0"])
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

@@ -404,12 +404,17 @@ def test_labels_carry_through_a_known_image_warp():
     H = cv2.getRotationMatrix2D((256, 256), 25.0, 1.1)
     H[:, 2] += [12.0, -7.0]
     img = cv2.warpAffine(lab.image, H, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    uv, conf, diag, radius = map_labels(lab, img, CorrespondenceParams())
+    uv, conf, diag, radius, region = map_labels(lab, img, CorrespondenceParams())
     assert (radius > 5).all()
     truth = np.array([lab.points[n] for n in lab.point_names]) @ H[:, :2].T + H[:, 2]
     err = np.linalg.norm(uv - truth, axis=1)
     assert np.median(err) < 0.5 and err.max() < 1.5, (err, diag)
     assert (conf > 0.5).all()
+    for i, n in enumerate(lab.point_names):  # each point's object outline, carried by the same warp
+        g = next(g for g, pts in lab.groups.items() if n in pts)
+        outline = lab.regions[g] @ H[:, :2].T + H[:, 2]
+        assert np.isnan(region[i, len(outline):]).all()
+        assert np.abs(region[i, :len(outline)] - outline).max() < 2.0
 
 
 def test_a_further_reference_view_is_chosen_where_the_main_one_shows_another_side():
@@ -435,9 +440,9 @@ def test_a_further_reference_view_is_chosen_where_the_main_one_shows_another_sid
     plate = [lab.point_names.index(n) for n in lab.groups["plate"]]
     truth = np.array([lab.points[n] for n in lab.point_names])[plate] @ H[:, :2].T + H[:, 2]
     p = CorrespondenceParams()
-    uv1, _, diag1, _ = map_labels(main, img, p)
+    uv1, _, diag1 = map_labels(main, img, p)[:3]
     main.views.append(view)
-    uv2, conf2, diag2, _ = map_labels(main, img, p)
+    uv2, conf2, diag2 = map_labels(main, img, p)[:3]
     err1 = np.linalg.norm(uv1[plate] - truth, axis=1)
     err2 = np.linalg.norm(uv2[plate] - truth, axis=1)
     assert diag2["plate"]["how"].startswith("view 1:") and diag2["bread"]["how"].startswith("view 0:"), diag2
@@ -516,6 +521,51 @@ def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
     truth = uv0[:, None] + shifts[None]
     err = np.linalg.norm(uv - truth, axis=-1)[vis]
     assert vis.mean() > 0.9 and np.median(err) < 0.1 and err.max() < 0.5
+
+
+def test_a_small_object_is_aligned_as_a_whole_where_its_background_moves_otherwise():
+    """A textured disc 9 px in radius moves 1.1 px a frame over a textured background that moves 0.2 px (it
+    is farther away: parallax). A point 3 px inside the disc's outline, tracked with a patch around it, is
+    pulled by the background (errors up to ~2 px); aligned as a whole object, masked to its region, it
+    follows the disc."""
+    import cv2
+
+    def texture(seed: int) -> np.ndarray:
+        return cv2.GaussianBlur(np.random.default_rng(seed).integers(0, 255, (512, 512), dtype=np.uint8), (0, 0), 1.5)
+
+    background = texture(1).astype(np.float32)
+    disc_texture = cv2.normalize(texture(2), None, 150, 255, cv2.NORM_MINMAX).astype(np.float32)
+    radius, F = 9.0, 10
+    disc = np.zeros((512, 512), np.float32)
+    cv2.circle(disc, (256 * 16, 256 * 16), int(radius * 16), 1.0, -1, cv2.LINE_AA, 4)
+    moved = lambda img, s: cv2.warpAffine(img, np.float32([[1, 0, s[0]], [0, 1, s[1]]]), (512, 512),  # noqa: E731
+                                          flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    obj = np.arange(F)[:, None] * [1.1, 0.6]
+    bg = np.arange(F)[:, None] * [0.2, 0.1]
+    frames = []
+    for t in range(F):
+        m = moved(disc, obj[t])
+        f = moved(background, bg[t]) * (1 - m) + moved(disc_texture, obj[t]) * m
+        frames.append(np.repeat(np.clip(f, 0, 255).astype(np.uint8)[..., None], 3, 2))
+    frames = np.stack(frames)
+    uv0 = np.array([[256.0, 249.0], [262.0, 259.0]])
+    a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+    outline = np.array([256.0, 256.0]) + radius * np.c_[np.cos(a), np.sin(a)]
+    regions = np.repeat(outline[None], 2, 0)
+    occ = np.zeros((F, 512, 512), np.uint8)
+    truth = uv0[:, None] + obj[None]
+    err = {}
+    for limit in (0.0, 12.0):
+        uv, vis = lucas_kanade(frames, uv0, occ, LucasKanadeParams(whole_object_max_radius_px=limit),
+                               np.full(2, radius), regions)
+        assert vis.all()
+        err[limit] = np.linalg.norm(uv - truth, axis=-1)
+    assert err[0.0][1].max() > 1.0  # the patch around the point near the outline: pulled by the background
+    assert err[12.0].max() < 0.5 and np.median(err[12.0]) < 0.3
+    # an object larger than the limit keeps the patch: the same tracks as with the option off
+    uv_big, _ = lucas_kanade(frames, uv0, occ, LucasKanadeParams(whole_object_max_radius_px=8.0), np.full(2, radius),
+                             regions)
+    assert np.allclose(np.linalg.norm(uv_big - truth, axis=-1), err[0.0])
 
 
 def test_the_closest_fingertip_reference_keeps_a_rarer_layout_and_still_catches_a_misplaced_point():

@@ -82,7 +82,7 @@ def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_bel
 
     from stages.correspondence import map_labels
 
-    uv, conf, diag, _ = map_labels(labels, image, p)
+    uv, conf, diag = map_labels(labels, image, p)[:3]
     # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
     # and on the dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 scenes worse)
     weak = [g for g, d in diag.items() if d["confidence"] < retry_below and len(labels.groups[g]) >= 3]
@@ -92,7 +92,7 @@ def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_bel
     H, W = image.shape[:2]
     for axis, f in stretches:
         size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
-        uv_t, conf_t, diag_t, _ = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)
+        uv_t, conf_t, diag_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)[:3]
         uv_t = uv_t.copy()
         uv_t[:, axis] = (uv_t[:, axis] + 0.5) * (W if axis == 0 else H) / size[axis] - 0.5
         for g in weak:

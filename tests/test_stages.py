@@ -525,7 +525,7 @@ def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
 
 def test_a_small_object_is_aligned_as_a_whole_where_its_background_moves_otherwise():
     """A textured disc 9 px in radius moves 1.1 px a frame over a textured background that moves 0.2 px (it
-    is farther away: parallax). A point 3 px inside the disc's outline, tracked with a patch around it, is
+    is farther away: parallax). A point about 2 px inside the disc's outline, tracked with a patch around it, is
     pulled by the background (errors up to ~2 px); aligned as a whole object, masked to its region, it
     follows the disc."""
     import cv2

@@ -45,10 +45,6 @@ class CorrespondenceParams:
     refine_search_px: int = 6  # largest shift searched, at 512 px width
     refine_min_ncc: float = 0.7  # the patch must correlate at least this well where it is found
     refine_margin: float = 0.05  # and this much better than anywhere > 2 px away (no bar or edge slides)
-    # objects of a smaller apparent radius (px at 512 px width) keep their homography's points, unrefined: a
-    # patch around a point near a small object's outline is partly background, and a shift onto it puts the
-    # point (and a phone's depth there) on what lies behind. 0 = every object refined (the default)
-    refine_min_radius_px: float = 0.0
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
         resolved = backends.get("correspondence", self.backend).params(self.backend_params)
@@ -184,12 +180,11 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
             ref_gs[k] = _gray(view.image).astype(np.float32)
         idx = [labels.point_names.index(n) for n in pts]
         uv[idx] = apply_homography(m.W, np.array([view.points[n] for n in pts]))
+        uv[idx] += refine_points(ref_gs[k], m.W, img_g, uv[idx], p, exclude)
         conf[idx] = m.confidence
         outline = apply_homography(m.W, view.regions[g])
         area = abs(cv2.contourArea(outline.astype(np.float32)))
         radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
-        if radius[idx[0]] >= p.refine_min_radius_px * image.shape[1] / 512.0:
-            uv[idx] += refine_points(ref_gs[k], m.W, img_g, uv[idx], p, exclude)
         regions.update({i: outline for i in idx})
     P = max((len(r) for r in regions.values()), default=1)
     region_uv = np.full((len(labels.point_names), P, 2), np.nan)

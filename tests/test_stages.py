@@ -410,15 +410,6 @@ def test_labels_carry_through_a_known_image_warp():
     err = np.linalg.norm(uv - truth, axis=1)
     assert np.median(err) < 0.5 and err.max() < 1.5, (err, diag)
     assert (conf > 0.5).all()
-    # objects under refine_min_radius_px keep the homography's points, as with no refinement at all
-    uv_plain = map_labels(lab, img, CorrespondenceParams(refine_half_px=0)).uv
-    assert np.allclose(map_labels(lab, img, CorrespondenceParams(refine_min_radius_px=1e4)).uv, uv_plain)
-    assert np.allclose(map_labels(lab, img, CorrespondenceParams(refine_min_radius_px=1.0)).uv, uv)
-    assert np.abs(uv - uv_plain).max() > 0.1  # the refinement moves points here
-    small = radius < 20.0  # the two groups: ~14 and ~30 px
-    assert small.any() and not small.all()
-    between = map_labels(lab, img, CorrespondenceParams(refine_min_radius_px=20.0)).uv
-    assert np.allclose(between[small], uv_plain[small]) and np.allclose(between[~small], uv[~small])
     for i, n in enumerate(lab.point_names):  # each point's object outline, carried by the same warp
         g = next(g for g, pts in lab.groups.items() if n in pts)
         outline = lab.regions[g] @ H[:, :2].T + H[:, 2]

@@ -48,9 +48,6 @@ class EvalParams:
     instances: str = "standard"  # standard | novel: objects whose looks and sizes no demonstration had
     shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
     check: CheckParams = field(default_factory=CheckParams)  # refuse points that cannot be right (perception failed)
-    # the phone's correspondence leaves objects of a smaller apparent radius (px at 512 px width) unrefined
-    # (stages.correspondence.CorrespondenceParams.refine_min_radius_px; 0 = every object refined)
-    phone_refine_min_radius_px: float = 0.0
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -141,10 +138,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         pts = PhonePoints(privileged_points(scene, T_world_cam, names), names, np.zeros((len(names), 2)),
                           np.ones(len(names)), {})
     elif p.points == "correspondence":
-        from stages.correspondence import CorrespondenceParams
-
-        pts = correspondence_points(rgb, depth, cam, labels_file, prompt,
-                                    CorrespondenceParams(refine_min_radius_px=p.phone_refine_min_radius_px))
+        pts = correspondence_points(rgb, depth, cam, labels_file, prompt)
     elif p.points == "mono_depth":
         from .perception import mono_depth_points
         from geometry.aruco import tag_corners

@@ -87,6 +87,9 @@ def object_templates(p: LucasKanadeParams, width: int, uv0: np.ndarray, object_r
     out: list[np.ndarray | None] = [None] * len(uv0)
     if not p.whole_object_max_radius_px or object_radius_px is None or object_region_uv0 is None:
         return out
+    if not hasattr(cv2, "findTransformECCWithMask"):
+        raise RuntimeError(f"tracking: whole_object_max_radius_px needs OpenCV's findTransformECCWithMask "
+                           f"(OpenCV 5 has it; this is {cv2.__version__})")
     limit = p.whole_object_max_radius_px * width / 512.0
     half0 = int(round(p.patch_px * width / 512.0)) // 2
     for n in range(len(uv0)):
@@ -173,6 +176,7 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     A = np.repeat(np.eye(2)[None], N, 0) if A_prev is None else A_prev.copy()
     g = gray.astype(np.float32)
     everywhere = None  # the input image's mask for the masked ECC: all of it
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
     for n in range(N):
         if not vis[n]:
             continue
@@ -187,14 +191,13 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
         M = np.zeros((2, 3), np.float32)
         M[:, :2] = A[n]
         M[:, 2] = uv[n] - A[n] @ c
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
         try:
             if tmask is None:
                 cc, M = cv2.findTransformECC(tmpl, g, M, cv2.MOTION_AFFINE, crit, None, 1)
             else:
                 if everywhere is None:
                     everywhere = np.full(g.shape, 255, np.uint8)
-                cc, M = _masked_ecc()(tmpl, g, tmask, everywhere, M, cv2.MOTION_AFFINE, crit, 1)
+                cc, M = cv2.findTransformECCWithMask(tmpl, g, tmask, everywhere, M, cv2.MOTION_AFFINE, crit, 1)
         except cv2.error:
             continue  # no refinement: the flow estimate stands (the epipolar filter and RANSAC judge it)
         q = M[:, :2] @ c + M[:, 2]
@@ -203,16 +206,6 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
             continue  # the patch changed too much (an edge point, parallax behind it): keep the flow estimate
         out[n], A[n] = q, M[:, :2]
     return out, ok, A
-
-
-def _masked_ecc():
-    import cv2
-
-    fn = getattr(cv2, "findTransformECCWithMask", None)
-    if fn is None:
-        raise RuntimeError(f"tracking: whole_object_max_radius_px needs OpenCV's findTransformECCWithMask "
-                           f"(OpenCV 5 has it; this is {cv2.__version__})")
-    return fn
 
 
 @stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams,

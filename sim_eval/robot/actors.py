@@ -88,9 +88,6 @@ class OracleActor(PacedPlayback):
     def command(self, i: int) -> tuple[np.ndarray, bool]:
         return self.cmds[i]
 
-    def horizon(self) -> int:
-        return (self.pacer.max_wait_steps + 1) * len(self.cmds) + 1
-
 
 class PolicyActor:
     """A point policy, closed-loop: object points and actions in the phone frame. Its actions are paced to

@@ -223,6 +223,9 @@ class PacedPlayback:
         policy's actor ends."""
         return self.done
 
+    def horizon(self) -> int:
+        return (self.pacer.max_wait_steps + 1) * self.count() + 10  # every command played, however long each waits
+
 
 class Controller:
     """Drives a ``RobotScene``: ``step(T_world_tcp, closed)`` runs one control period (IK, then the

@@ -74,9 +74,6 @@ class ReplayActor(PacedPlayback):
         T, closed = self.retarget(self.actions_base[i])
         return self.obs.T_world_base @ T, closed
 
-    def horizon(self) -> int:
-        return (self.pacer.max_wait_steps + 1) * len(self.actions) + 10  # every action played, however long each waits
-
 
 def replay_ids(root: Path, task: str, n: int, store_name: str = "dataset.zarr") -> list[str]:
     import zarr

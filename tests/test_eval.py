@@ -324,6 +324,33 @@ def test_phone_depth_takes_the_near_surface_unbiased():
     assert np.isnan(depth_at(np.full((10, 10), np.nan), np.array([[5.0, 5.0]]))[0])
 
 
+def test_a_small_objects_point_reads_the_object_not_the_surface_behind_it():
+    """point_depths on the phone's LiDAR model (``sensor_images``: 256 x 192 readings, flying pixels and holes
+    at depth edges): a disc 10 px in radius at 0.90 m before a wall at 1.05 m, its point on its upper edge.
+    The reading around the pixel takes the wall in some draws; as the lone point of its object it reads the
+    disc every time from the outline. A point among several of its object's is read where it is (depth_at)."""
+    from sim_eval.robot.perception import depth_at, point_depths
+    from sim_eval.robot.phone import PhoneParams, sensor_images
+
+    H, W = 480, 640
+    yy, xx = np.mgrid[:H, :W]
+    disc = (xx - 320.0) ** 2 + (yy - 240.0) ** 2 <= 10.0 ** 2
+    rendered = np.where(disc, 0.90, 1.05)
+    rgb = np.full((H, W, 3), 128, np.uint8)
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    outline = np.c_[320 + 10 * np.cos(t), 240 + 10 * np.sin(t)]
+    uv = np.array([[320.0, 231.0]])  # the disc's top, one pixel inside its edge
+    own, ours = [], []
+    for seed in range(20):
+        _, depth = sensor_images(rgb, rendered, PhoneParams(), np.random.default_rng(seed))
+        own.append(depth_at(depth, uv)[0])
+        ours.append(point_depths(depth, uv, np.array([True]), outline[None])[0])
+        assert np.array_equal(point_depths(depth, uv, np.array([False]), outline[None]), depth_at(depth, uv), equal_nan=True)
+    own, ours = np.array(own), np.array(ours)
+    assert np.nanmax(np.abs(own - 0.90)) > 0.05  # the plain reading is sometimes the wall
+    assert np.all(np.abs(ours - 0.90) < 0.03), ours
+
+
 def test_points_that_cannot_be_right_are_refused():
     """check_points: points on the table in reach pass; a point without a position (its group not found), a
     point 2 m from the base or 20 cm under the table top each give a reason."""

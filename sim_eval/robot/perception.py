@@ -44,8 +44,11 @@ class PhonePoints:
     groups: dict  # per group diagnostics of the matcher
 
 
+DEPTH_FRONT_GAP_M = 0.02  # readings this near the nearest are one surface (depth_at, region_depth)
+
+
 def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 3, front_quantile: float = 10.0,
-             front_gap_m: float = 0.02) -> np.ndarray:
+             front_gap_m: float = DEPTH_FRONT_GAP_M) -> np.ndarray:
     """The depth (N,) of the nearest surface around each pixel: in a (2 win + 1)^2 window, the median of the
     valid readings within ``front_gap_m`` of their ``front_quantile`` percentile. A point on an object's edge
     takes the object, not the table behind it (the window's near cluster), and the median leaves the LiDAR's
@@ -66,49 +69,97 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 3, front_quantile: fl
     return out
 
 
+def region_depth(depth: np.ndarray, outline: np.ndarray, front_quantile: float = 10.0,
+                 front_gap_m: float = DEPTH_FRONT_GAP_M) -> float:
+    """The depth of the nearest surface inside an object's outline (P, 2) px (NaN rows ignored): the median of
+    the valid readings within ``front_gap_m`` of their ``front_quantile`` percentile; NaN where it holds none.
+    For an object a few LiDAR pixels wide every reading on it lies on a depth edge (flying pixels, holes), and a
+    point on its silhouette (a fruit's top seen from above) reads the table behind it in any small window."""
+    import cv2
+
+    poly = np.asarray(outline, float)
+    poly = poly[np.isfinite(poly).all(1)]
+    if len(poly) < 3:
+        return float("nan")
+    mask = np.zeros(depth.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
+    z = depth[mask > 0]
+    z = z[np.isfinite(z)]
+    if not z.size:
+        return float("nan")
+    near = np.percentile(z, front_quantile)
+    return float(np.median(z[z <= near + front_gap_m]))
+
+
 # the phone frame stretched along x or y by these factors for a group the plain frame matched weakly: the
 # phone sees a face more obliquely than any reference view (the oven's top from its low viewpoint, its front
 # turned away), and stretching undoes that foreshortening (ASIFT's simulated tilts, on the image's side)
 STRETCHES: tuple[tuple[int, float], ...] = ((0, 1.6), (0, 2.5), (1, 1.6), (1, 2.5))
 
 
-def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_below: float = 0.5
-                    ) -> tuple[np.ndarray, np.ndarray, dict]:
+def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_below: float = 0.5):
     """``stages.correspondence.map_labels`` on ``image``, then, for each group of 3 or more points matched with
     confidence below ``retry_below``, again on ``image`` stretched by each ``(axis, factor)``: a group takes the stretched match
-    whose confidence is highest (and above the plain one). uv (N, 2) in ``image`` pixels, confidence (N,),
-    per-group diagnostics (``how`` names the stretch)."""
+    whose confidence is highest (and above the plain one). A ``MappedLabels`` in ``image`` pixels (``how`` in
+    its per-group diagnostics names the stretch)."""
     import cv2
 
-    from stages.correspondence import map_labels
+    from stages.correspondence import MappedLabels, map_labels
 
-    uv, conf, diag = map_labels(labels, image, p)[:3]
+    m = map_labels(labels, image, p)
+    uv, conf, diag, radius, region = m
     # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
     # and on the dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 scenes worse)
     weak = [g for g, d in diag.items() if d["confidence"] < retry_below and len(labels.groups[g]) >= 3]
     if not weak or not stretches:
-        return uv, conf, diag
-    uv, conf, diag = uv.copy(), conf.copy(), dict(diag)
+        return m
+    uv, conf, diag, radius, region = uv.copy(), conf.copy(), dict(diag), radius.copy(), region.copy()
     H, W = image.shape[:2]
     for axis, f in stretches:
         size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
-        uv_t, conf_t, diag_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)[:3]
-        uv_t = uv_t.copy()
-        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * (W if axis == 0 else H) / size[axis] - 0.5
+        uv_t, conf_t, diag_t, radius_t, region_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)
+        uv_t, region_t = uv_t.copy(), region_t.copy()
+        back = (W if axis == 0 else H) / size[axis]
+        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * back - 0.5
+        region_t[..., axis] = (region_t[..., axis] + 0.5) * back - 0.5
         for g in weak:
             if diag_t[g]["confidence"] > diag[g]["confidence"]:
                 idx = [labels.point_names.index(n) for n in labels.groups[g]]
                 uv[idx], conf[idx] = uv_t[idx], conf_t[idx]
+                radius[idx] = radius_t[idx] * np.sqrt(back)  # an area's radius scales with the root of one axis
+                if region_t.shape[1] > region.shape[1]:  # outlines NaN-padded to the longest
+                    region = np.concatenate([region, np.full((len(region), region_t.shape[1] - region.shape[1], 2), np.nan)], 1)
+                region[idx] = np.nan
+                region[idx, :region_t.shape[1]] = region_t[idx]
                 diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
-    return uv, conf, diag
+    return MappedLabels(uv, conf, diag, radius, region)
+
+
+def point_depths(depth: np.ndarray, uv: np.ndarray, lone: np.ndarray, region_uv: np.ndarray) -> np.ndarray:
+    """The depth (N,) of each point ``uv`` (N, 2) px of a depth map (H, W) metres. A point that labels its
+    object alone (``lone`` (N,) bool: a fruit's top) stands for the object, and such objects are small: at the
+    LiDAR's resolution every reading on one is an edge reading, and a point on its silhouette (a fruit's top
+    seen from above) reads the surface behind it. Such a point keeps its own reading (``depth_at``) where that
+    lies on its object's near surface (within the front gap of its outline's, ``region_depth`` of
+    ``region_uv`` (N, P, 2)), else takes the outline's. A point among several of its object (the bowl's rim)
+    reads where it is: its outline's nearest surface may be another part of it."""
+    z = depth_at(depth, uv)
+    for k in np.flatnonzero(lone):
+        z_obj = region_depth(depth, region_uv[k])
+        if np.isfinite(z_obj) and not abs(z[k] - z_obj) <= DEPTH_FRONT_GAP_M:
+            z[k] = z_obj
+    return z
 
 
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None, stretches=STRETCHES) -> PhonePoints:
+                          prompt: str | None, params=None, stretches=STRETCHES, lone_region_depth: bool = True
+                          ) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
-    frame stretched (``match_stretched``); uv come back at the phone's resolution."""
+    frame stretched (``match_stretched``); uv come back at the phone's resolution. With ``lone_region_depth``
+    a point that labels its object alone is read with its object's matched outline (``point_depths``; chosen on
+    the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22), any other where it is (``depth_at``)."""
     import cv2
 
     from stages.correspondence import CorrespondenceParams
@@ -122,15 +173,17 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
     s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    uv_s, conf, diag = match_stretched(labels, small, p, stretches)
-    uv = (uv_s + 0.5) / s - 0.5
+    m = match_stretched(labels, small, p, stretches)
+    uv, region = (m.uv + 0.5) / s - 0.5, (m.region_uv + 0.5) / s - 0.5
     src, dst = ordered_names(labels, prompt)
     idx = [labels.point_names.index(n) for n in src]
-    uv, conf = uv[idx], conf[idx]
-    z = depth_at(depth, uv)
+    uv, conf, region = uv[idx], m.confidence[idx], region[idx]
+    group_size = {n: len(pts) for pts in labels.groups.values() for n in pts}
+    lone = np.array([lone_region_depth and group_size[n] == 1 for n in src], bool)
+    z = point_depths(depth, uv, lone, region)
     rays = camera.unproject(np.nan_to_num(uv))
     pts = rays / rays[:, 2:3] * z[:, None]
-    return PhonePoints(pts, dst, uv, conf, diag)
+    return PhonePoints(pts, dst, uv, conf, m.diag)
 
 
 def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
@@ -219,7 +272,7 @@ def mono_depth_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels
     pts = correspondence_points(rgb, depth, camera, labels_file, prompt)
     corners = np.concatenate(T_cam_tags)  # (K, 3) tag corners in the phone frame
     uv_t, vis = camera.project(corners)
-    z_true = depth_at(depth, pts.uv)
+    z_true = pts.points_cam[:, 2].copy()  # the LiDAR's reading, as correspondence_points took it
     z, _ = simulate_mono_depth(z_true, pts.uv, corners[vis, 2], uv_t[vis], camera.width,
                                np.random.default_rng(seed), MonoDepthModel())
     rays = camera.unproject(np.nan_to_num(pts.uv))

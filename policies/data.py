@@ -2,10 +2,8 @@
 
 A sample at step t of an episode: the episode's object points (N, 3), the history of the last ``h`` actions
 (h, 7) ending at t (the first action repeated before the start), and the target chunk of the next ``l``
-actions (l, 7) after t (the last action repeated past the end). With ``rest_after_end`` > 0 the steps run
-that far past the end too: the history comes to rest at the last action and the chunk stays there (what
-to do once the demonstration is over). Split by source demonstration: all copies of one demonstration are
-on the same side.
+actions (l, 7) after t (the last action repeated past the end). Split by source demonstration: all copies
+of one demonstration are on the same side.
 """
 from __future__ import annotations
 
@@ -146,15 +144,12 @@ def window(actions: np.ndarray, t: int, history: int, chunk: int) -> tuple[np.nd
 class Samples:
     """Every (episode, step) of a list of episodes, as arrays for fast batching."""
 
-    def __init__(self, episodes: list[Episode], history: int, chunk: int, orient: str = "camera",
-                 rest_after_end: int = 0):
+    def __init__(self, episodes: list[Episode], history: int, chunk: int, orient: str = "camera"):
         if not episodes:
             raise ValueError("no episodes to sample from")
         episodes = [oriented(e, orient) for e in episodes]
         self.points = np.stack([e.object_points for e in episodes])  # (E, N, 3)
-        if rest_after_end < 0:
-            raise ValueError(f"rest_after_end must be >= 0, got {rest_after_end}")
-        idx = [(k, t) for k, e in enumerate(episodes) for t in range(len(e.actions) - 1 + rest_after_end)]
+        idx = [(k, t) for k, e in enumerate(episodes) for t in range(len(e.actions) - 1)]
         self.ep = np.array([k for k, _ in idx])
         hist, tgt = zip(*(window(episodes[k].actions, t, history, chunk) for k, t in idx))
         self.history = np.stack(hist).astype(np.float32)  # (S, h, 7)

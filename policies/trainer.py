@@ -47,11 +47,6 @@ class TrainConfig:
     # not in the paper: > 0 re-spaces every demonstration's actions each this many metres of the tips' path
     # instead of at the recording's 10 Hz steps (policies.waypoints); 0: the time steps, as the paper
     waypoint_m: float = 0.0
-    # not in the paper: training steps this far past each demonstration's end, its history at rest at the last
-    # action and its chunk staying there (policies.data.Samples). Without them the policy never sees a history
-    # at rest after the task, which looks like a start: past its demonstrations' length it reaches down again
-    # (the fruit: 20 cm up after the release, then back down onto the bowl). 0: none, as the paper
-    rest_after_end: int = 0
 
 
 # fields a run's config.json may lack, written before the field existed: the value such a run was trained with
@@ -142,8 +137,8 @@ def train(store_path: Path, runs_dir: Path, pcfg: PolicyConfig, tcfg: TrainConfi
     elif tcfg.waypoint_m < 0:
         raise ValueError(f"train waypoint_m must be >= 0, got {tcfg.waypoint_m}")
     tr_eps, va_eps = split_by_source(eps, tcfg.val_fraction, tcfg.seed)
-    tr = Samples(tr_eps, pcfg.history, pcfg.chunk, pcfg.orient, tcfg.rest_after_end)
-    va = Samples(va_eps, pcfg.history, pcfg.chunk, pcfg.orient, tcfg.rest_after_end) if va_eps else None
+    tr = Samples(tr_eps, pcfg.history, pcfg.chunk, pcfg.orient)
+    va = Samples(va_eps, pcfg.history, pcfg.chunk, pcfg.orient) if va_eps else None
     model = PointPolicy(pcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     log = {"step": [], "train": [], "val_step": [], "val": [], "samples_per_s": None}

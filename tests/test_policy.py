@@ -43,23 +43,6 @@ def test_history_and_chunk_windows_are_clamped_at_both_ends():
     assert h[:, 0].tolist() == [1, 2, 3] and c[:, 0].tolist() == [4, 4]
 
 
-def test_rest_after_end_adds_steps_whose_history_comes_to_rest_at_the_last_action(tmp_path):
-    """Samples with rest_after_end = h: h more steps per episode, the last one's history and chunk all the
-    episode's last action (the policy learns to stay once the task is done); without, no sample has a
-    history at rest at the end."""
-    _synthetic_store(tmp_path / "s.zarr", n_src=2, copies=0, T=12)
-    eps = load_store(tmp_path / "s.zarr").episodes
-    plain, rest = Samples(eps, 4, 3), Samples(eps, 4, 3, rest_after_end=4)
-    assert len(plain) == 2 * 11 and len(rest) == 2 * 15
-    last = eps[0].actions[-1]
-    k = int(np.flatnonzero(rest.ep == 0).max())
-    assert np.allclose(rest.history[k], last) and np.allclose(rest.target[k], last)
-    at_rest = [np.allclose(plain.history[i], eps[plain.ep[i]].actions[-1]) for i in range(len(plain))]
-    assert not any(at_rest)
-    with pytest.raises(ValueError, match="rest_after_end"):
-        Samples(eps, 4, 3, rest_after_end=-1)
-
-
 def test_split_keeps_every_copy_of_a_demonstration_on_one_side(tmp_path):
     _synthetic_store(tmp_path / "s.zarr")
     st = load_store(tmp_path / "s.zarr")

@@ -301,6 +301,11 @@ def test_the_policy_actor_is_paced_to_the_arm_and_stops_after_its_steps():
     actor.act()
     assert actor.finished()
     assert actor.horizon() == 4 * 3
+    # control.policy_steps sets how many actions the policy takes (0: the task's horizon_steps)
+    assert PolicyActor(Walk(), "bread", ControlParams()).steps == get_task("bread").horizon_steps
+    assert PolicyActor(Walk(), "bread", ControlParams(policy_steps=7)).steps == 7
+    with pytest.raises(ValueError, match="policy_steps"):
+        PolicyActor(Walk(), "bread", ControlParams(policy_steps=-1))
 
 
 def test_phone_depth_takes_the_near_surface_unbiased():

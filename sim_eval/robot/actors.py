@@ -91,8 +91,8 @@ class OracleActor(PacedPlayback):
 
 class PolicyActor:
     """A point policy, closed-loop: object points and actions in the phone frame. Its actions are paced to
-    the arm (``control.Pacer``): the task's ``horizon_steps`` policy steps, each taken once the arm has
-    reached the last one (or waited ``max_wait_steps``)."""
+    the arm (``control.Pacer``): ``control.policy_steps`` policy steps (0: the task's ``horizon_steps``),
+    each taken once the arm has reached the last one (or waited ``max_wait_steps``)."""
 
     name = "policy"
     uses_points = True  # refused (the arm stays still) where perception failed
@@ -105,8 +105,10 @@ class PolicyActor:
         from policies.inference import Agent
 
         self.spec = get_task(task).grasp
-        self.steps = get_task(task).horizon_steps
         c = control or ControlParams()
+        if c.policy_steps < 0:
+            raise ValueError(f"control.policy_steps must be >= 0, got {c.policy_steps}")
+        self.steps = c.policy_steps or get_task(task).horizon_steps
         self.agent = Agent(policy, steps=c.aggregate_steps)
         self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
         self.latch_steps = c.release_latch_steps

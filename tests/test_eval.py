@@ -305,7 +305,36 @@ def test_the_policy_actor_is_paced_to_the_arm_and_stops_after_its_steps():
     assert PolicyActor(Walk(), "bread", ControlParams()).steps == get_task("bread").horizon_steps
     assert PolicyActor(Walk(), "bread", ControlParams(policy_steps=7)).steps == 7
     with pytest.raises(ValueError, match="policy_steps"):
-        PolicyActor(Walk(), "bread", ControlParams(policy_steps=-1))
+        PolicyActor(Walk(), "bread", ControlParams(policy_steps=-2))
+    with pytest.raises(ValueError, match="longest"):
+        PolicyActor(Walk(), "bread", ControlParams(policy_steps=-1))  # -1 without the demonstrations' length
+    assert PolicyActor(Walk(), "bread", ControlParams(policy_steps=-1), longest_demonstration=12).steps == 12
+
+
+def test_policy_steps_minus_one_reads_the_longest_training_demonstration(tmp_path):
+    """control.policy_steps=-1: the run's training store (its config's dataset) gives the steps of its
+    longest source demonstration (augmented copies not counted); a store rebuilt since is refused."""
+    import json
+
+    from pipeline.store import write_store
+    from sim_eval.robot.evaluate import longest_demonstration
+
+    eps = {}
+    for k, (T, aug) in enumerate([(20, False), (33, False), (50, True)]):
+        eps[f"ep{k:03d}"] = ({"object_points": np.zeros((2, 3), np.float32), "actions": np.zeros((T, 7), np.float32),
+                              "gravity": np.array([0.0, 1.0, 0.0], np.float32)},
+                             {"source_episode": "ep000" if aug else f"ep{k:03d}", "augmentation": {"seed": 1} if aug else "none"})
+    write_store(tmp_path / "s.zarr", eps, {"task": "t", "content_key": "k1", "point_names": ["a", "b"]})
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"dataset": str(tmp_path / "s.zarr"), "dataset_key": "k1"}))
+    assert longest_demonstration(run) == 33
+    (run / "config.json").write_text(json.dumps({"dataset": str(tmp_path / "s.zarr"), "dataset_key": "k0"}))
+    with pytest.raises(ValueError, match="rebuilt"):
+        longest_demonstration(run)
+    (run / "config.json").write_text(json.dumps({"dataset": str(tmp_path / "gone.zarr")}))
+    with pytest.raises(FileNotFoundError, match="gone.zarr"):
+        longest_demonstration(run)
 
 
 def test_phone_depth_takes_the_near_surface_unbiased():

@@ -97,18 +97,25 @@ class PolicyActor:
     name = "policy"
     uses_points = True  # refused (the arm stays still) where perception failed
 
-    def __init__(self, policy, task: str, control: ControlParams | None = None):
-        self._init_common(policy, task, control)
+    def __init__(self, policy, task: str, control: ControlParams | None = None, longest_demonstration: int | None = None):
+        self._init_common(policy, task, control, longest_demonstration)
 
-    def _init_common(self, policy, task: str, control: ControlParams | None) -> None:
-        """``policy``: what ``policies.inference.Agent`` runs (its ``act`` and ``cfg``)."""
+    def _init_common(self, policy, task: str, control: ControlParams | None, longest_demonstration: int | None = None
+                     ) -> None:
+        """``policy``: what ``policies.inference.Agent`` runs (its ``act`` and ``cfg``); ``longest_demonstration``:
+        the steps of its longest training demonstration (for ``control.policy_steps=-1``)."""
         from policies.inference import Agent
 
         self.spec = get_task(task).grasp
         c = control or ControlParams()
-        if c.policy_steps < 0:
-            raise ValueError(f"control.policy_steps must be >= 0, got {c.policy_steps}")
-        self.steps = c.policy_steps or get_task(task).horizon_steps
+        if c.policy_steps == -1:
+            if not longest_demonstration:
+                raise ValueError("control.policy_steps=-1 needs the length of the policy's longest training demonstration")
+            self.steps = int(longest_demonstration)
+        elif c.policy_steps < 0:
+            raise ValueError(f"control.policy_steps must be -1 (the longest demonstration), 0 (the task's horizon) or > 0, got {c.policy_steps}")
+        else:
+            self.steps = c.policy_steps or get_task(task).horizon_steps
         self.agent = Agent(policy, steps=c.aggregate_steps)
         self.pacer = Pacer(c.advance_tol_m, c.max_wait_steps)
         self.latch_steps = c.release_latch_steps
@@ -168,8 +175,8 @@ class VisionActor(PolicyActor):
     name = "vision"
     uses_points = False  # the image alone
 
-    def __init__(self, model, task: str, control: ControlParams | None = None):
-        self._init_common(_ImageAct(model), task, control)
+    def __init__(self, model, task: str, control: ControlParams | None = None, longest_demonstration: int | None = None):
+        self._init_common(_ImageAct(model), task, control, longest_demonstration)
         self.image_size = model.image
 
     def reset(self, obs: Observation) -> None:

@@ -151,9 +151,10 @@ class ControlParams:
     # not in the paper: how many actions of each predicted chunk enter the temporal mean
     # (``policies.inference.TemporalAggregator``); 0: the whole chunk, as ACT and the paper
     aggregate_steps: int = 0
-    # how many actions a policy takes (0: the task's ``horizon_steps``). Not in the paper: past its
-    # demonstrations' length a policy has seen nothing to imitate (the fruit's: it rises 20 cm after the
-    # release, as they do, then comes down again onto the bowl)
+    # how many actions a policy takes: 0, the task's ``horizon_steps``; -1, as many as the longest
+    # demonstration of its training store. Not in the paper: past its demonstrations' length a policy has
+    # seen nothing to imitate (the fruit's: it rises 20 cm after the release, as they do, then comes down
+    # again onto the bowl)
     policy_steps: int = 0
 
 

@@ -63,7 +63,7 @@ class ActorSpec:
 
             torch.set_num_threads(1)
             policy = Policy.load(Path(self.run_dir))
-            return lambda scene, p: PolicyActor(policy, task, p.control)
+            return _with_steps(lambda scene, p, n: PolicyActor(policy, task, p.control, n), Path(self.run_dir))
         if self.kind == "affordance":
             import torch
 
@@ -83,8 +83,37 @@ class ActorSpec:
 
             torch.set_num_threads(1)
             model = load_vision(Path(self.run_dir))
-            return lambda scene, p: VisionActor(model, task, p.control)
+            return _with_steps(lambda scene, p, n: VisionActor(model, task, p.control, n), Path(self.run_dir))
         raise ValueError(f"unknown actor {self.kind!r}: policy, affordance, vision or oracle")
+
+
+def longest_demonstration(run_dir: Path) -> int:
+    """The steps of the longest source demonstration in the store a run was trained on (its config's
+    ``dataset``, which must still hold the content the run was trained on)."""
+    from policies.data import load_store
+
+    cfg = json.loads((Path(run_dir) / "config.json").read_text())
+    path = cfg.get("dataset")
+    if not path or not Path(path).exists():
+        raise FileNotFoundError(f"{run_dir}: control.policy_steps=-1 needs the run's training store, {path!r} is not there")
+    store = load_store(Path(path))
+    if cfg.get("dataset_key") and store.content_key != cfg["dataset_key"]:
+        raise ValueError(f"{run_dir}: control.policy_steps=-1: the store {path} was rebuilt since this run was trained "
+                         f"(content {store.content_key[:8]}, trained on {cfg['dataset_key'][:8]})")
+    return max(len(e.actions) for e in store.episodes if not e.augmented)
+
+
+def _with_steps(make_actor, run_dir: Path):
+    """``make_actor(scene, p, longest_demonstration)`` as an actor factory ``(scene, p)``: the run's longest
+    training demonstration read once, where ``control.policy_steps`` asks for it (-1)."""
+    memo: dict[str, int] = {}
+
+    def factory(scene, p):
+        if p.control.policy_steps == -1 and "n" not in memo:
+            memo["n"] = longest_demonstration(run_dir)
+        return make_actor(scene, p, memo.get("n"))
+
+    return factory
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

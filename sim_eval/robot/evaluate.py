@@ -17,6 +17,7 @@ import os
 import time
 from collections import Counter
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -103,15 +104,18 @@ def longest_demonstration(run_dir: Path) -> int:
     return max(len(e.actions) for e in store.episodes if not e.augmented)
 
 
+@lru_cache(maxsize=8)
+def _longest_demonstration_once(run_dir: str) -> int:  # once per worker process and run: a store is ~1000 episodes
+    return longest_demonstration(Path(run_dir))
+
+
 def _with_steps(make_actor, run_dir: Path):
     """``make_actor(scene, p, longest_demonstration)`` as an actor factory ``(scene, p)``: the run's longest
-    training demonstration read once, where ``control.policy_steps`` asks for it (-1)."""
-    memo: dict[str, int] = {}
+    training demonstration read where ``control.policy_steps`` asks for it (-1)."""
 
     def factory(scene, p):
-        if p.control.policy_steps == -1 and "n" not in memo:
-            memo["n"] = longest_demonstration(run_dir)
-        return make_actor(scene, p, memo.get("n"))
+        n = _longest_demonstration_once(str(run_dir)) if p.control.policy_steps == -1 else None
+        return make_actor(scene, p, n)
 
     return factory
 

@@ -159,7 +159,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
     frame stretched (``match_stretched``); uv come back at the phone's resolution. With ``lone_region_depth``
     a point that labels its object alone is read with its object's matched outline (``point_depths``; chosen on
-    the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22), any other where it is (``depth_at``)."""
+    the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22 (a)), any other where it is (``depth_at``)."""
     import cv2
 
     from stages.correspondence import CorrespondenceParams

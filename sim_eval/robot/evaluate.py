@@ -90,22 +90,24 @@ class ActorSpec:
 
 def longest_demonstration(run_dir: Path) -> int:
     """The steps of the longest source demonstration in the store a run was trained on (its config's
-    ``dataset``, which must still hold the content the run was trained on)."""
-    from policies.data import load_store
+    ``dataset``, which must still hold the content the run was trained on). Reads the arrays' shapes only."""
+    import zarr
 
     cfg = json.loads((Path(run_dir) / "config.json").read_text())
     path = cfg.get("dataset")
     if not path or not Path(path).exists():
         raise FileNotFoundError(f"{run_dir}: control.policy_steps=-1 needs the run's training store, {path!r} is not there")
-    store = load_store(Path(path))
-    if cfg.get("dataset_key") and store.content_key != cfg["dataset_key"]:
+    g = zarr.open_group(str(path), mode="r")
+    content_key = dict(g.attrs).get("content_key", "")
+    if cfg.get("dataset_key") and content_key != cfg["dataset_key"]:
         raise ValueError(f"{run_dir}: control.policy_steps=-1: the store {path} was rebuilt since this run was trained "
-                         f"(content {store.content_key[:8]}, trained on {cfg['dataset_key'][:8]})")
-    return max(len(e.actions) for e in store.episodes if not e.augmented)
+                         f"(content {content_key[:8]}, trained on {cfg['dataset_key'][:8]})")
+    eps = g["episodes"]
+    return max(eps[e]["actions"].shape[0] for e in eps if dict(eps[e].attrs).get("augmentation", "none") == "none")
 
 
 @lru_cache(maxsize=8)
-def _longest_demonstration_once(run_dir: str) -> int:  # once per worker process and run: a store is ~1000 episodes
+def _longest_demonstration_once(run_dir: str) -> int:  # once per worker process and run, not per episode
     return longest_demonstration(Path(run_dir))
 
 

@@ -62,17 +62,23 @@ def depth_at(depth: np.ndarray, uv: np.ndarray, win: int = 3, front_quantile: fl
             continue
         x, y = int(round(u)), int(round(v))
         patch = depth[max(0, y - win):min(H, y + win + 1), max(0, x - win):min(W, x + win + 1)].ravel()
-        patch = patch[np.isfinite(patch)]
-        if patch.size:
-            near = np.percentile(patch, front_quantile)
-            out[k] = float(np.median(patch[patch <= near + front_gap_m]))
+        out[k] = front_surface(patch, front_quantile, front_gap_m)
     return out
+
+
+def front_surface(z: np.ndarray, front_quantile: float = 10.0, front_gap_m: float = DEPTH_FRONT_GAP_M) -> float:
+    """The nearest surface among depth readings ``z`` (any shape, metres, NaN ignored): the median of those
+    within ``front_gap_m`` of their ``front_quantile`` percentile; NaN where none is valid."""
+    z = z[np.isfinite(z)]
+    if not z.size:
+        return float("nan")
+    return float(np.median(z[z <= np.percentile(z, front_quantile) + front_gap_m]))
 
 
 def region_depth(depth: np.ndarray, outline: np.ndarray, front_quantile: float = 10.0,
                  front_gap_m: float = DEPTH_FRONT_GAP_M) -> float:
-    """The depth of the nearest surface inside an object's outline (P, 2) px (NaN rows ignored): the median of
-    the valid readings within ``front_gap_m`` of their ``front_quantile`` percentile; NaN where it holds none.
+    """The depth of the nearest surface inside an object's outline (P, 2) px (NaN rows ignored; ``front_surface``
+    of its readings); NaN where it holds none.
     For an object a few LiDAR pixels wide every reading on it lies on a depth edge (flying pixels, holes), and a
     point on its silhouette (a fruit's top seen from above) reads the table behind it in any small window."""
     import cv2
@@ -83,12 +89,7 @@ def region_depth(depth: np.ndarray, outline: np.ndarray, front_quantile: float =
         return float("nan")
     mask = np.zeros(depth.shape, np.uint8)
     cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
-    z = depth[mask > 0]
-    z = z[np.isfinite(z)]
-    if not z.size:
-        return float("nan")
-    near = np.percentile(z, front_quantile)
-    return float(np.median(z[z <= near + front_gap_m]))
+    return front_surface(depth[mask > 0], front_quantile, front_gap_m)
 
 
 # the phone frame stretched along x or y by these factors for a group the plain frame matched weakly: the

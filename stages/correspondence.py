@@ -45,8 +45,23 @@ class CorrespondenceParams:
     refine_search_px: int = 6  # largest shift searched, at 512 px width
     refine_min_ncc: float = 0.7  # the patch must correlate at least this well where it is found
     refine_margin: float = 0.05  # and this much better than anywhere > 2 px away (no bar or edge slides)
+    # not in the paper: a planar group (3 or more points) matched with confidence below ``stretch_below`` is
+    # matched again on the frame stretched along an axis (0 = x, 1 = y) by each factor, and takes the stretched
+    # match whose confidence is highest, where higher than the plain one (``map_labels_stretched``). A head or
+    # a phone sees a face more obliquely than the reference view (the oven's front turned away), and stretching
+    # undoes that foreshortening (ASIFT's simulated tilts, on the image's side). () = none (the paper); the
+    # phone side uses OBLIQUE_STRETCHES
+    stretches: tuple[tuple[int, float], ...] = ()
+    stretch_below: float = 0.5
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
+        try:
+            st = tuple((int(a), float(f)) for a, f in self.stretches)
+        except (TypeError, ValueError):
+            raise ValueError(f"correspondence.stretches must be (axis, factor) pairs, got {self.stretches!r}") from None
+        if any(a not in (0, 1) or not f > 0 for a, f in st):
+            raise ValueError(f"correspondence.stretches: axes are 0 (x) or 1 (y), factors > 0, got {self.stretches!r}")
+        object.__setattr__(self, "stretches", st)
         resolved = backends.get("correspondence", self.backend).params(self.backend_params)
         object.__setattr__(self, "backend_params", dataclasses.asdict(resolved))
 
@@ -193,6 +208,50 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     return MappedLabels(uv, conf, diag, radius, region_uv)
 
 
+# the stretches the phone side retries with, and the ones a task may set for its stores (stretch_below 0.5)
+OBLIQUE_STRETCHES: tuple[tuple[int, float], ...] = ((0, 1.6), (0, 2.5), (1, 1.6), (1, 2.5))
+
+
+def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondenceParams, exclude: np.ndarray | None = None,
+                         stretches: tuple[tuple[int, float], ...] | None = None) -> MappedLabels:
+    """``map_labels`` on ``image`` (H, W, 3), then, for each group of 3 or more points matched with confidence
+    below ``p.stretch_below``, again on ``image`` (and ``exclude`` (H, W)) stretched by each ``(axis, factor)``
+    of ``stretches`` (default ``p.stretches``): a group takes the stretched match whose confidence is highest,
+    where higher than the plain one. A ``MappedLabels`` in ``image`` pixels; ``how`` in its diagnostics names
+    the stretch."""
+    import cv2
+
+    stretches = p.stretches if stretches is None else stretches
+    m = map_labels(labels, image, p, exclude)
+    uv, conf, diag, radius, region = m
+    # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
+    # and on the phone's dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 worse)
+    weak = [g for g, d in diag.items() if d["confidence"] < p.stretch_below and len(labels.groups[g]) >= 3]
+    if not weak or not stretches:
+        return m
+    uv, conf, diag, radius, region = uv.copy(), conf.copy(), dict(diag), radius.copy(), region.copy()
+    H, W = image.shape[:2]
+    for axis, f in stretches:
+        size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
+        ex = None if exclude is None else cv2.resize(exclude.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        uv_t, conf_t, diag_t, radius_t, region_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p, ex)
+        uv_t, region_t = uv_t.copy(), region_t.copy()
+        back = (W if axis == 0 else H) / size[axis]
+        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * back - 0.5
+        region_t[..., axis] = (region_t[..., axis] + 0.5) * back - 0.5
+        for g in weak:
+            if diag_t[g]["confidence"] > diag[g]["confidence"]:
+                idx = [labels.point_names.index(n) for n in labels.groups[g]]
+                uv[idx], conf[idx] = uv_t[idx], conf_t[idx]
+                radius[idx] = radius_t[idx] * np.sqrt(back)  # an area's radius scales with the root of one axis
+                if region_t.shape[1] > region.shape[1]:  # outlines NaN-padded to the longest
+                    region = np.concatenate([region, np.full((len(region), region_t.shape[1] - region.shape[1], 2), np.nan)], 1)
+                region[idx] = np.nan
+                region[idx, :region_t.shape[1]] = region_t[idx]
+                diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
+    return MappedLabels(uv, conf, diag, radius, region)
+
+
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
     return Path(dataset_dir) / p.labels  # an absolute p.labels stays as it is
 
@@ -209,7 +268,7 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag, radius, region_uv = map_labels(labels, image, params, exclude)
+    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, params, exclude)
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]

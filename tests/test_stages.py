@@ -597,3 +597,29 @@ def test_the_closest_fingertip_reference_keeps_a_rarer_layout_and_still_catches_
     assert dropped["closest_fingertip"] == {"ep0012"}
     with pytest.raises(ValueError, match="outliers.reference"):
         MadParams(reference="wrist")
+
+
+def test_a_face_seen_obliquely_is_found_on_the_frame_stretched_back():
+    """The oven's front squeezed 3x along x (a face turned away from the head): the plain search finds no
+    front, the stretched retry (``correspondence.stretches``) puts every front point within 2 px of the truth;
+    without stretches it is the plain search, array for array."""
+    import cv2
+
+    from stages.correspondence import OBLIQUE_STRETCHES, map_labels_stretched
+
+    lab = _labels("oven")
+    A = np.array([[1 / 3.0, 0.0, 256.0 - 256.0 / 3.0], [0.0, 1.0, 0.0]])
+    img = cv2.warpAffine(lab.image, A, (512, 512), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REFLECT)
+    truth = np.array([lab.points[n] for n in lab.point_names]) @ A[:, :2].T + A[:, 2]
+    front = [lab.point_names.index(n) for n in lab.groups["oven_front"]]
+    plain = map_labels(lab, img, CorrespondenceParams())
+    assert plain.diag["oven_front"]["confidence"] < 0.1, plain.diag
+    same = map_labels_stretched(lab, img, CorrespondenceParams())
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(plain[:2], same[:2]))
+    m = map_labels_stretched(lab, img, CorrespondenceParams(stretches=OBLIQUE_STRETCHES))
+    err = np.linalg.norm(m.uv[front] - truth[front], axis=1)
+    assert err.max() < 2.0 and m.diag["oven_front"]["confidence"] > 0.5, (err, m.diag)
+    assert "stretched x" in m.diag["oven_front"]["how"]
+    assert np.isfinite(m.region_uv[front[0]]).all(1).sum() >= 3  # the outline comes back in the frame's pixels
+    with pytest.raises(ValueError, match="stretches"):
+        CorrespondenceParams(stretches=((2, 1.5),))

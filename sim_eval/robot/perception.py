@@ -14,6 +14,7 @@ import numpy as np
 
 from geometry import se3
 from geometry.camera import Camera
+from stages.correspondence import OBLIQUE_STRETCHES
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -92,48 +93,9 @@ def region_depth(depth: np.ndarray, outline: np.ndarray, front_quantile: float =
     return front_surface(depth[mask > 0], front_quantile, front_gap_m)
 
 
-# the phone frame stretched along x or y by these factors for a group the plain frame matched weakly: the
-# phone sees a face more obliquely than any reference view (the oven's top from its low viewpoint, its front
-# turned away), and stretching undoes that foreshortening (ASIFT's simulated tilts, on the image's side)
-STRETCHES: tuple[tuple[int, float], ...] = ((0, 1.6), (0, 2.5), (1, 1.6), (1, 2.5))
-
-
-def match_stretched(labels, image: np.ndarray, p, stretches=STRETCHES, retry_below: float = 0.5):
-    """``stages.correspondence.map_labels`` on ``image``, then, for each group of 3 or more points matched with
-    confidence below ``retry_below``, again on ``image`` stretched by each ``(axis, factor)``: a group takes the stretched match
-    whose confidence is highest (and above the plain one). A ``MappedLabels`` in ``image`` pixels (``how`` in
-    its per-group diagnostics names the stretch)."""
-    import cv2
-
-    from stages.correspondence import MappedLabels, map_labels
-
-    m = map_labels(labels, image, p)
-    uv, conf, diag, radius, region = m
-    # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
-    # and on the dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 scenes worse)
-    weak = [g for g, d in diag.items() if d["confidence"] < retry_below and len(labels.groups[g]) >= 3]
-    if not weak or not stretches:
-        return m
-    uv, conf, diag, radius, region = uv.copy(), conf.copy(), dict(diag), radius.copy(), region.copy()
-    H, W = image.shape[:2]
-    for axis, f in stretches:
-        size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
-        uv_t, conf_t, diag_t, radius_t, region_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p)
-        uv_t, region_t = uv_t.copy(), region_t.copy()
-        back = (W if axis == 0 else H) / size[axis]
-        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * back - 0.5
-        region_t[..., axis] = (region_t[..., axis] + 0.5) * back - 0.5
-        for g in weak:
-            if diag_t[g]["confidence"] > diag[g]["confidence"]:
-                idx = [labels.point_names.index(n) for n in labels.groups[g]]
-                uv[idx], conf[idx] = uv_t[idx], conf_t[idx]
-                radius[idx] = radius_t[idx] * np.sqrt(back)  # an area's radius scales with the root of one axis
-                if region_t.shape[1] > region.shape[1]:  # outlines NaN-padded to the longest
-                    region = np.concatenate([region, np.full((len(region), region_t.shape[1] - region.shape[1], 2), np.nan)], 1)
-                region[idx] = np.nan
-                region[idx, :region_t.shape[1]] = region_t[idx]
-                diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
-    return MappedLabels(uv, conf, diag, radius, region)
+# the phone frame stretched along x or y for a group the plain frame matched weakly: the phone sees a face more
+# obliquely than any reference view (the oven's top from its low viewpoint, its front turned away)
+STRETCHES = OBLIQUE_STRETCHES
 
 
 def point_depths(depth: np.ndarray, uv: np.ndarray, lone: np.ndarray, region_uv: np.ndarray) -> np.ndarray:
@@ -158,12 +120,12 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
-    frame stretched (``match_stretched``); uv come back at the phone's resolution. With ``lone_region_depth``
+    frame stretched (``stages.correspondence.map_labels_stretched``); uv come back at the phone's resolution. With ``lone_region_depth``
     a point that labels its object alone is read with its object's matched outline (``point_depths``; chosen on
     the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22 (a)), any other where it is (``depth_at``)."""
     import cv2
 
-    from stages.correspondence import CorrespondenceParams
+    from stages.correspondence import CorrespondenceParams, map_labels_stretched
     from stages.labels import Labels, ordered_names
 
     p = params or CorrespondenceParams()
@@ -174,7 +136,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
     s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    m = match_stretched(labels, small, p, stretches)
+    m = map_labels_stretched(labels, small, p, None, stretches)
     uv, region = (m.uv + 0.5) / s - 0.5, (m.region_uv + 0.5) / s - 0.5
     src, dst = ordered_names(labels, prompt)
     idx = [labels.point_names.index(n) for n in src]

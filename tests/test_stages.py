@@ -621,5 +621,12 @@ def test_a_face_seen_obliquely_is_found_on_the_frame_stretched_back():
     assert err.max() < 2.0 and m.diag["oven_front"]["confidence"] > 0.5, (err, m.diag)
     assert "stretched x" in m.diag["oven_front"]["how"]
     assert np.isfinite(m.region_uv[front[0]]).all(1).sum() >= 3  # the outline comes back in the frame's pixels
+    # the excluded pixels (a hand) are excluded on the stretched frames too: with the front covered, nothing is found
+    box = np.zeros(img.shape[:2], np.uint8)
+    x0, y0 = np.floor(truth[front].min(0)).astype(int) - 15
+    x1, y1 = np.ceil(truth[front].max(0)).astype(int) + 15
+    box[y0:y1, x0:x1] = 1
+    hidden = map_labels_stretched(lab, img, CorrespondenceParams(stretches=OBLIQUE_STRETCHES), box)
+    assert not (np.linalg.norm(hidden.uv[front] - truth[front], axis=1) < 5.0).all(), hidden.diag
     with pytest.raises(ValueError, match="stretches"):
         CorrespondenceParams(stretches=((2, 1.5),))

@@ -93,11 +93,6 @@ def region_depth(depth: np.ndarray, outline: np.ndarray, front_quantile: float =
     return front_surface(depth[mask > 0], front_quantile, front_gap_m)
 
 
-# the phone frame stretched along x or y for a group the plain frame matched weakly: the phone sees a face more
-# obliquely than any reference view (the oven's top from its low viewpoint, its front turned away)
-STRETCHES = OBLIQUE_STRETCHES
-
-
 def point_depths(depth: np.ndarray, uv: np.ndarray, lone: np.ndarray, region_uv: np.ndarray) -> np.ndarray:
     """The depth (N,) of each point ``uv`` (N, 2) px of a depth map (H, W) metres. A point that labels its
     object alone (``lone`` (N,) bool: a fruit's top) stands for the object, and such objects are small: at the
@@ -115,7 +110,7 @@ def point_depths(depth: np.ndarray, uv: np.ndarray, lone: np.ndarray, region_uv:
 
 
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None, stretches=STRETCHES, lone_region_depth: bool = True
+                          prompt: str | None, params=None, stretches=OBLIQUE_STRETCHES, lone_region_depth: bool = True
                           ) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as

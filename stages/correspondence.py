@@ -157,14 +157,35 @@ class MappedLabels(NamedTuple):
     diag: dict  # per group: how it was found, its confidence
     radius_px: np.ndarray  # (N,) the apparent radius of each point's object region
     region_uv: np.ndarray  # (N, P, 2) each point's object region (outline) in the image, NaN-padded
+    # where asked for: per group, its other placements (``Hypothesis``), best first
+    alternatives: dict[str, list["Hypothesis"]] | None = None
+
+
+class Hypothesis(NamedTuple):
+    """One placement of a group's labels in an image."""
+
+    uv: np.ndarray  # (n, 2) the group's points, in ``labels.groups[g]`` order, pixels
+    confidence: float
+    outline: np.ndarray  # (P, 2) the group's region in the image
+    how: str
+
+
+def _place(view: Labels, group: str, W: np.ndarray, ref_g: np.ndarray, img_g: np.ndarray, p,
+           exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The points (n, 2) of ``group`` carried by ``W`` and refined (``refine_points``), and its outline (P, 2)."""
+    pts = view.groups[group]
+    uv = apply_homography(W, np.array([view.points[n] for n in pts]))
+    uv += refine_points(ref_g, W, img_g, uv, p, exclude)
+    return uv, apply_homography(W, view.regions[group])
 
 
 def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
-               exclude: np.ndarray | None = None) -> MappedLabels:
+               exclude: np.ndarray | None = None, alternatives: bool = False) -> MappedLabels:
     """Every label in ``image`` -> uv (N, 2) and confidence (N,) in ``labels.point_names`` order,
     per-group diagnostics, the apparent radius (N,) of each point's region in pixels and that region's
     outline. A group that further reference views label is matched from each, and the best view's match is
-    kept."""
+    kept. With ``alternatives``, each group's other placements (every view's, the backend's
+    ``GroupMatch.alternatives``) come back too, refined as the kept one is, best first."""
     backend = backends.get("correspondence", p.backend)
     bp = backend.params(p.backend_params)
     import cv2
@@ -186,18 +207,28 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     radius = np.full(len(labels.point_names), np.nan)
     regions: dict[int, np.ndarray] = {}
     diag = {}
+    alts: dict[str, list[Hypothesis]] = {}
+
+    def ref_g_of(k: int, view: Labels) -> np.ndarray:
+        if k not in ref_gs:
+            ref_gs[k] = _gray(view.image).astype(np.float32)
+        return ref_gs[k]
+
     for g, pts in labels.groups.items():
         k, view, m = select_view(matched[g], g, img_u8, exclude) if matched[g] else failed[g]
         diag[g] = {"how": m.how if len(views) == 1 else f"view {k}: {m.how}", "confidence": m.confidence}
+        if alternatives:
+            others = [(c, W, h, kk, v) for kk, v, mm in matched[g] for c, W, h in
+                      ([] if kk == k else [(mm.confidence, mm.W, mm.how)]) + list(mm.alternatives)]
+            alts[g] = []
+            for c, W, h, kk, v in sorted(others, key=lambda o: -o[0]):
+                uv_g, outline_g = _place(v, g, W, ref_g_of(kk, v), img_g, p, exclude)
+                alts[g].append(Hypothesis(uv_g, c, outline_g, h if len(views) == 1 else f"view {kk}: {h}"))
         if m.W is None:
             continue
-        if k not in ref_gs:
-            ref_gs[k] = _gray(view.image).astype(np.float32)
         idx = [labels.point_names.index(n) for n in pts]
-        uv[idx] = apply_homography(m.W, np.array([view.points[n] for n in pts]))
-        uv[idx] += refine_points(ref_gs[k], m.W, img_g, uv[idx], p, exclude)
+        uv[idx], outline = _place(view, g, m.W, ref_g_of(k, view), img_g, p, exclude)
         conf[idx] = m.confidence
-        outline = apply_homography(m.W, view.regions[g])
         area = abs(cv2.contourArea(outline.astype(np.float32)))
         radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
         regions.update({i: outline for i in idx})
@@ -205,7 +236,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     region_uv = np.full((len(labels.point_names), P, 2), np.nan)
     for i, r in regions.items():
         region_uv[i, :len(r)] = r
-    return MappedLabels(uv, conf, diag, radius, region_uv)
+    return MappedLabels(uv, conf, diag, radius, region_uv, alts if alternatives else None)
 
 
 # the stretches the phone side retries with, and the ones a task may set for its stores (stretch_below 0.5)
@@ -213,32 +244,54 @@ OBLIQUE_STRETCHES: tuple[tuple[int, float], ...] = ((0, 1.6), (0, 2.5), (1, 1.6)
 
 
 def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondenceParams, exclude: np.ndarray | None = None,
-                         stretches: tuple[tuple[int, float], ...] | None = None) -> MappedLabels:
+                         stretches: tuple[tuple[int, float], ...] | None = None, alternatives: bool = False) -> MappedLabels:
     """``map_labels`` on ``image`` (H, W, 3), then, for each group of 3 or more points matched with confidence
     below ``p.stretch_below``, again on ``image`` (and ``exclude`` (H, W)) stretched by each ``(axis, factor)``
     of ``stretches`` (default ``p.stretches``): a group takes the stretched match whose confidence is highest,
     where higher than the plain one. A ``MappedLabels`` in ``image`` pixels; ``how`` in its diagnostics names
-    the stretch."""
+    the stretch. With ``alternatives``, a retried group's alternatives also hold its stretched placements
+    (mapped back to ``image``), all best first."""
     import cv2
 
     stretches = p.stretches if stretches is None else stretches
-    m = map_labels(labels, image, p, exclude)
-    uv, conf, diag, radius, region = m
+    m = map_labels(labels, image, p, exclude, alternatives)
+    uv, conf, diag, radius, region = m[:5]
     # planar groups only (3 or more points, a homography): a lone point (a fruit's top) has no face to unfold,
     # and on the phone's dev scenes its stretched matches scored higher in the wrong places (fruit: 2 of 15 worse)
     weak = [g for g, d in diag.items() if d["confidence"] < p.stretch_below and len(labels.groups[g]) >= 3]
     if not weak or not stretches:
         return m
     uv, conf, diag, radius, region = uv.copy(), conf.copy(), dict(diag), radius.copy(), region.copy()
+    alts = None if m.alternatives is None else {g: list(a) for g, a in m.alternatives.items()}
+    pool: dict[str, list[Hypothesis]] = {}  # a retried group's placements, its plain one first
+    if alts is not None:
+        for g in weak:
+            idx = [labels.point_names.index(n) for n in labels.groups[g]]
+            outline = region[idx[0]]
+            pool[g] = ([Hypothesis(uv[idx].copy(), float(conf[idx[0]]), outline[np.isfinite(outline).all(1)], diag[g]["how"])]
+                       if np.isfinite(uv[idx]).all() else [])
     H, W = image.shape[:2]
     for axis, f in stretches:
         size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
         ex = None if exclude is None else cv2.resize(exclude.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
-        uv_t, conf_t, diag_t, radius_t, region_t = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p, ex)
+        mt = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p, ex, alternatives)
+        uv_t, conf_t, diag_t, radius_t, region_t = mt[:5]
         uv_t, region_t = uv_t.copy(), region_t.copy()
         back = (W if axis == 0 else H) / size[axis]
         uv_t[:, axis] = (uv_t[:, axis] + 0.5) * back - 0.5
         region_t[..., axis] = (region_t[..., axis] + 0.5) * back - 0.5
+        if alts is not None:  # the stretched run's placements too, mapped back to ``image``
+            tag = f" (stretched {'xy'[axis]} x{f})"
+            for g in weak:
+                idx = [labels.point_names.index(n) for n in labels.groups[g]]
+                if np.isfinite(uv_t[idx]).all():
+                    outline = region_t[idx[0]]
+                    pool[g].append(Hypothesis(uv_t[idx], float(conf_t[idx[0]]), outline[np.isfinite(outline).all(1)],
+                                              diag_t[g]["how"] + tag))
+                for h in mt.alternatives[g]:
+                    u, o = h.uv.copy(), h.outline.copy()
+                    u[:, axis], o[:, axis] = (u[:, axis] + 0.5) * back - 0.5, (o[:, axis] + 0.5) * back - 0.5
+                    pool[g].append(Hypothesis(u, h.confidence, o, h.how + tag))
         for g in weak:
             if diag_t[g]["confidence"] > diag[g]["confidence"]:
                 idx = [labels.point_names.index(n) for n in labels.groups[g]]
@@ -249,7 +302,12 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
                 region[idx] = np.nan
                 region[idx, :region_t.shape[1]] = region_t[idx]
                 diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
-    return MappedLabels(uv, conf, diag, radius, region)
+    if alts is not None:  # a retried group's alternatives: every placement but the one kept
+        for g, placed in pool.items():
+            kept = next((i for i, h in enumerate(placed) if h.how == diag[g]["how"]
+                         and h.confidence == float(diag[g]["confidence"])), None)
+            alts[g] = sorted([h for i, h in enumerate(placed) if i != kept] + alts[g], key=lambda h: -h.confidence)
+    return MappedLabels(uv, conf, diag, radius, region, alts)
 
 
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
@@ -268,7 +326,7 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, params, exclude)
+    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, params, exclude)[:5]
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]

@@ -49,11 +49,14 @@ class ClassicalParams:
 
 @dataclass
 class GroupMatch:
-    """A group's labels carried into the image: W (3, 3) reference px -> image px, or None if not found."""
+    """A group's labels carried into the image: W (3, 3) reference px -> image px, or None if not found.
+    ``alternatives``: the other placements the backend scored, ``(confidence, W, how)`` best first (a caller
+    that knows more than the image, the robot's depth, may prefer one of them; the stages do not use them)."""
 
     W: np.ndarray | None
     confidence: float
     how: str
+    alternatives: tuple[tuple[float, np.ndarray, str], ...] = ()
 
 
 class Matcher(Protocol):
@@ -388,7 +391,7 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
         corners = np.array([[0, 0], [x1 - x0, 0], [x1 - x0, y1 - y0], [0, y1 - y0]], float)
         cands, how = [], ""
         if H is not None and _plausible(H, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
-            cands.append((min(1.0, n_inl / 20.0), H))
+            cands.append((min(1.0, n_inl / 20.0), H, f"sift({n_inl} inliers)"))
             how = f"sift({n_inl} inliers)"
         if not cands or n_inl < p.strong_sift_inliers:
             # the best placements of distinct rotations, each refined by ECC: that resolves near-symmetries
@@ -398,37 +401,40 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
                                     down(np.ascontiguousarray(image)), p, None if exclude is None else down(exclude),
                                     rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
             S = np.diag([1.0 / f, 1.0 / f, 1.0])
-            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0)))
+            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0)), f"ncc({sc:.2f})")
                         for sc, Wt in found[:p.candidates]]
             cands += grounded
             how += f"{'+' if how else ''}ncc({found[0][0] if found else 0.0:.2f})"
             centres: list[np.ndarray] = []
             radius = p.window_factor * float(np.max(np.linalg.norm(poly - poly.mean(0), axis=1))) + 10
-            for _, Wg in grounded:  # features again, only near where the object may be
+            for _, Wg, _ in grounded:  # features again, only near where the object may be
                 c = apply_homography(Wg, poly.mean(0)[None])[0]
                 if any(np.linalg.norm(c - q) < radius for q in centres) or len(centres) >= p.windows:
                     continue
                 centres.append(c)
                 Hl, nl = local_sift_homography(pr, dr, img_g, c, radius, p, sift, exclude)
                 if Hl is not None and _plausible(Hl, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
-                    cands.append((min(1.0, nl / 20.0), Hl))
+                    cands.append((min(1.0, nl / 20.0), Hl, f"local sift({nl})"))
                     how += f"+local sift({nl})"
-        cands = [(c, W @ _translate(x0, y0)) for c, W in cands]  # crop px -> image px
-        best = None
-        for conf0, W0 in cands:
+        cands = [(c, W @ _translate(x0, y0), t) for c, W, t in cands]  # crop px -> image px
+        scored = []  # (score, W, the group's how, the placement's own)
+        for conf0, W0, tag in cands:
             W, cc = _ecc(tmpl_g, tmask, img_g, W0, p)
             shift = np.inf if W is None else np.max(np.linalg.norm(apply_homography(W, corners)
                                                                   - apply_homography(W0, corners), axis=1))
             if W is not None and shift < p.max_ecc_shift_px * image.shape[1] / 512.0:
-                cand = (cc, W, how + "+ecc")
+                cand = (cc, W, how + "+ecc", tag + "+ecc")
             else:
-                cand = (conf0, W0, how)
-            if best is None or cand[0] > best[0]:
-                best = cand
-        if best is None:
+                cand = (conf0, W0, how, tag)
+            scored.append(cand)
+        if not scored:
             out[g] = GroupMatch(None, 0.0, how)
         else:
-            out[g] = GroupMatch(best[1] @ np.linalg.inv(_translate(x0, y0)), float(best[0]), best[2])
+            k = max(range(len(scored)), key=lambda i: scored[i][0])  # the first of equal scores, as before
+            crop = np.linalg.inv(_translate(x0, y0))
+            rest = sorted((c for i, c in enumerate(scored) if i != k), key=lambda c: -c[0])
+            out[g] = GroupMatch(scored[k][1] @ crop, float(scored[k][0]), scored[k][2],
+                                tuple((float(c), W @ crop, t) for c, W, _, t in rest))
     return out
 
 

@@ -401,3 +401,29 @@ def test_points_that_cannot_be_right_are_refused():
     why = check_points(PhonePoints(bad, ["plate/a", "plate/b", "plate/c"], np.zeros((3, 2)), np.ones(3), groups),
                        np.eye(4))
     assert len(why) == 3 and "without" in why[0] and "out of reach" in why[1] and "table top" in why[2], why
+
+
+def test_a_placement_that_fits_its_objects_shape_replaces_one_that_does_not():
+    """choose_placements with a known mean shape (a 10 x 6 cm slice, 6 points): the matcher's placement read
+    1.5x too large (a match at the wrong place and scale) gives way to the alternative that fits within 1 cm;
+    a fitting placement stands; an alternative under ``min_confidence`` or under the table is not taken."""
+    from sim_eval.robot.perception import PlacementParams, choose_placements, shape_agreement
+    from stages.shapes import ObjectShape
+
+    rng = np.random.default_rng(0)
+    shape = np.array([[0.05, 0.03, 0], [0.05, -0.03, 0], [-0.05, 0.03, 0], [-0.05, -0.03, 0], [0, 0, 0], [0.05, 0, 0]])
+    shape = shape - shape.mean(0)
+    sh = ObjectShape(np.arange(6), shape, np.full(6, 0.003), 20)
+    T_base_cam = np.eye(4)  # base frame = phone frame here, the table top at z = 0
+    on_table = shape + [0.5, 0.1, 0.01] + rng.normal(0, 0.002, shape.shape)
+    wrong = 1.5 * shape + [0.2, -0.3, 0.01]
+    p = PlacementParams()
+    assert shape_agreement(on_table, sh, T_base_cam, p) == 1.0
+    assert shape_agreement(wrong, sh, T_base_cam, p) < p.min_agree
+    assert shape_agreement(on_table - [0, 0, 0.1], sh, T_base_cam, p) == 0.0  # 9 cm under the table top
+    pick = lambda placements: choose_placements({"bread": placements}, {"bread": sh}, T_base_cam, p)  # noqa: E731
+    chosen, notes = pick([(wrong, 0.9, "ncc"), (on_table, 0.6, "ncc")])
+    assert chosen == {"bread": 1} and "kept placement 1" in notes["bread"]
+    assert pick([(on_table, 0.9, "ncc"), (wrong, 0.95, "ncc")])[0] == {"bread": 0}
+    assert pick([(wrong, 0.9, "ncc"), (on_table, 0.3, "ncc")])[0] == {"bread": 0}
+    assert pick([(wrong, 0.9, "ncc"), (on_table - [0, 0, 0.1], 0.6, "ncc")])[0] == {"bread": 0}

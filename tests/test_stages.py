@@ -630,3 +630,33 @@ def test_a_face_seen_obliquely_is_found_on_the_frame_stretched_back():
     assert not (np.linalg.norm(hidden.uv[front] - truth[front], axis=1) < 5.0).all(), hidden.diag
     with pytest.raises(ValueError, match="stretches"):
         CorrespondenceParams(stretches=((2, 1.5),))
+
+
+def test_the_matcher_reports_its_other_placements_and_keeps_the_same_match():
+    """Two slices of bread in one frame, the reference's and a copy turned 90 deg: one is kept, the other is
+    among the alternatives (``map_labels(..., alternatives=True)``), within 1 px of its points, alternatives
+    best first; asking for them changes nothing of what is kept (array for array, the diagnostics too)."""
+    import cv2
+
+    lab = _labels("bread")
+    g = "bread"
+    pts = np.array([lab.points[n] for n in lab.groups[g]])
+    M = cv2.getRotationMatrix2D(tuple(float(v) for v in lab.regions[g].mean(0)), 90, 1.0)
+    M[:, 2] += [0, 120]
+    mask = np.zeros(lab.image.shape[:2], np.uint8)
+    cv2.fillPoly(mask, [lab.regions[g].astype(np.int32)], 255)
+    copy_mask = cv2.warpAffine(cv2.dilate(mask, np.ones((7, 7), np.uint8)), M, (512, 512))
+    img = np.where(copy_mask[..., None] > 0, cv2.warpAffine(lab.image, M, (512, 512)), lab.image)
+    truths = [pts, pts @ M[:, :2].T + M[:, 2]]
+    idx = [lab.point_names.index(n) for n in lab.groups[g]]
+    m = map_labels(lab, img, CorrespondenceParams(), alternatives=True)
+    err = [np.linalg.norm(m.uv[idx] - t, axis=1).max() for t in truths]
+    kept = int(np.argmin(err))
+    assert err[kept] < 2.0, err
+    other = truths[1 - kept]
+    assert min(np.linalg.norm(h.uv - other, axis=1).max() for h in m.alternatives[g]) < 1.0
+    conf = [h.confidence for h in m.alternatives[g]]
+    assert conf == sorted(conf, reverse=True) and all(h.outline.shape[1] == 2 for h in m.alternatives[g])
+    plain = map_labels(lab, img, CorrespondenceParams())
+    assert plain.alternatives is None and plain.diag == m.diag
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(plain[:2] + plain[3:5], m[:2] + m[3:5]))

@@ -109,15 +109,82 @@ def point_depths(depth: np.ndarray, uv: np.ndarray, lone: np.ndarray, region_uv:
     return z
 
 
+@dataclass(frozen=True)
+class PlacementParams:
+    """Which of a group's placements the phone keeps (``choose_placements``). The matcher scores every
+    placement by the image alone; the phone also has depth, the table plane and each object's mean shape
+    learnt from the store. A placement's agreement is the fraction of its points, read with depth, that lie
+    within ``inlier_m`` of one rigid placement of the object's mean shape (``stages.shapes``), none of them more
+    than ``below_table_m`` under the table top (``shape_agreement``). The kept placement stands where it agrees
+    at ``min_agree`` or more; otherwise the alternative of highest confidence (at least ``min_confidence``) that
+    agrees at ``replace_agree`` or more replaces it, and where none does, the kept one stands."""
+
+    enabled: bool = True
+    # chosen on bread's 100 dev scenes (docs/benchmarks.md 2026-12-24 (a)): at stages.shapes' own 2 cm a 10 cm
+    # slice matched 30-100 cm off still agrees at 4 of 6 points; at 1 cm the phone's depth noise (~1 cm at 1 m)
+    # leaves 4 of 6 or more of 164 of the 173 right placements, and 0 of 7 of the 10 placed 20 cm or more off
+    inlier_m: float = 0.01
+    min_agree: float = 0.6
+    replace_agree: float = 0.8
+    below_table_m: float = 0.02
+    min_confidence: float = 0.4
+
+
+def shape_agreement(points_cam: np.ndarray, shape, T_base_cam: np.ndarray, p: PlacementParams) -> float:
+    """The fraction (0-1) of ``points_cam`` (n, 3; NaN: no depth), one object's points in its mean ``shape``'s
+    order (``stages.shapes.ObjectShape``), that one rigid placement of the shape explains within
+    ``p.inlier_m``, counting none if an agreeing point lies more than ``p.below_table_m`` under the table."""
+    from stages.shapes import ShapeParams, _fit
+
+    placed = np.isfinite(points_cam).all(1)
+    fit = _fit(shape.points, np.nan_to_num(points_cam), placed, ShapeParams(inlier_m=p.inlier_m))
+    if fit is None:
+        return 0.0
+    R, t = fit
+    agree = placed & (np.linalg.norm(shape.points @ R.T + t - np.nan_to_num(points_cam), axis=1) <= p.inlier_m)
+    h = se3.apply(T_base_cam, np.nan_to_num(points_cam)[None])[0][:, 2]
+    if (h[agree] < -p.below_table_m).any():
+        return 0.0
+    return float(agree.mean())
+
+
+def choose_placements(groups: dict[str, list[tuple[np.ndarray, float, str]]], shapes: dict, T_base_cam: np.ndarray,
+                      p: PlacementParams) -> tuple[dict[str, int], dict[str, str]]:
+    """Per group, the index of the placement to keep among ``groups[g]`` = [(points_cam (n, 3), confidence,
+    how), ...], the matcher's kept one first, then its alternatives best first; ``shapes`` maps a group to its
+    object's mean shape (groups without one keep their first). Also a note per group that changed."""
+    chosen, notes = {}, {}
+    for g, placements in groups.items():
+        chosen[g] = 0
+        if g not in shapes or len(placements) < 2:
+            continue
+        agree0 = shape_agreement(placements[0][0], shapes[g], T_base_cam, p)
+        if agree0 >= p.min_agree:
+            continue
+        for k, (P, c, how) in enumerate(placements[1:], 1):
+            if c < p.min_confidence:
+                break
+            a = shape_agreement(P, shapes[g], T_base_cam, p)
+            if a >= p.replace_agree:
+                chosen[g] = k
+                notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, shape {a:.0%}) over the matcher's "
+                            f"({placements[0][2]}, {placements[0][1]:.2f}, shape {agree0:.0%})")
+                break
+    return chosen, notes
+
+
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
-                          prompt: str | None, params=None, stretches=OBLIQUE_STRETCHES, lone_region_depth: bool = True
-                          ) -> PhonePoints:
+                          prompt: str | None, params=None, stretches=OBLIQUE_STRETCHES, lone_region_depth: bool = True,
+                          T_base_cam: np.ndarray | None = None, store_path: Path | None = None,
+                          placement: PlacementParams | None = None) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
     frame stretched (``stages.correspondence.map_labels_stretched``); uv come back at the phone's resolution. With ``lone_region_depth``
     a point that labels its object alone is read with its object's matched outline (``point_depths``; chosen on
-    the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22 (a)), any other where it is (``depth_at``)."""
+    the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22 (a)), any other where it is (``depth_at``). Given
+    ``T_base_cam`` and a dataset store whose mean shapes it learns (``store_path``), a group whose kept
+    placement does not fit its object's shape takes a plausible alternative (``choose_placements``)."""
     import cv2
 
     from stages.correspondence import CorrespondenceParams, map_labels_stretched
@@ -131,17 +198,50 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     ref_f = Camera.from_dict(cam_d).params[0] if cam_d else None
     s = float(np.clip(ref_f / camera.params[0], 0.25, 1.0)) if ref_f else 1.0
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    m = map_labels_stretched(labels, small, p, None, stretches)
-    uv, region = (m.uv + 0.5) / s - 0.5, (m.region_uv + 0.5) / s - 0.5
+    placement = placement or PlacementParams()
+    choose = placement.enabled and T_base_cam is not None and store_path is not None and Path(store_path).exists()
+    m = map_labels_stretched(labels, small, p, None, stretches, alternatives=choose)
+    back = lambda a: (a + 0.5) / s - 0.5  # noqa: E731  small px -> phone px
+    uv, region = back(m.uv), back(m.region_uv)
     src, dst = ordered_names(labels, prompt)
     idx = [labels.point_names.index(n) for n in src]
     uv, conf, region = uv[idx], m.confidence[idx], region[idx]
     group_size = {n: len(pts) for pts in labels.groups.values() for n in pts}
     lone = np.array([lone_region_depth and group_size[n] == 1 for n in src], bool)
-    z = point_depths(depth, uv, lone, region)
-    rays = camera.unproject(np.nan_to_num(uv))
-    pts = rays / rays[:, 2:3] * z[:, None]
-    return PhonePoints(pts, dst, uv, conf, m.diag)
+
+    def unproject(uv_: np.ndarray, lone_: np.ndarray, region_: np.ndarray) -> np.ndarray:
+        z = point_depths(depth, uv_, lone_, region_)
+        rays = camera.unproject(np.nan_to_num(uv_))
+        return rays / rays[:, 2:3] * z[:, None]
+
+    pts = unproject(uv, lone, region)
+    diag = dict(m.diag)
+    if choose:
+        shapes_by_obj = store_shapes(str(store_path), tuple(dst))
+        where = {n: k for k, n in enumerate(src)}  # label name -> row in src / dst order
+        groups, shapes = {}, {}
+        for g, names in labels.groups.items():
+            rows = np.array([where[n] for n in names if n in where])
+            sh = next((sh for sh in shapes_by_obj.values() if sorted(sh.indices.tolist()) == sorted(rows.tolist())), None)
+            if sh is None or len(rows) != len(names):
+                continue
+            order = [int(np.flatnonzero(rows == i)[0]) for i in sh.indices]  # the group's points in the shape's order
+            placements = [(pts[rows][order], float(conf[rows[0]]), m.diag[g]["how"], None)]
+            for h in m.alternatives.get(g, []):
+                uv_h = back(h.uv)
+                region_h = np.repeat(back(h.outline)[None], len(rows), 0)
+                placements.append((unproject(uv_h, lone[rows], region_h)[order], h.confidence, h.how, (uv_h, region_h)))
+            groups[g], shapes[g] = placements, sh
+        chosen, notes = choose_placements({g: [q[:3] for q in v] for g, v in groups.items()}, shapes, T_base_cam, placement)
+        for g, k in chosen.items():
+            if k == 0:
+                continue
+            rows = np.array([where[n] for n in labels.groups[g]])
+            P, c, how, (uv_h, region_h) = groups[g][k]
+            inv = np.argsort([int(np.flatnonzero(rows == i)[0]) for i in shapes[g].indices])
+            pts[rows], uv[rows], conf[rows] = P[inv], uv_h, c
+            diag[g] = {"how": how, "confidence": c, "placement": notes[g]}
+    return PhonePoints(pts, dst, uv, conf, diag)
 
 
 def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:

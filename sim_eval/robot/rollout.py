@@ -26,7 +26,7 @@ from sim_eval.tasks import get_task
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import CheckParams, PhonePoints, check_points, complete_points, correspondence_points, privileged_points, render_phone
+from .perception import CheckParams, PhonePoints, PlacementParams, check_points, complete_points, correspondence_points, privileged_points, render_phone
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
@@ -48,6 +48,7 @@ class EvalParams:
     instances: str = "standard"  # standard | novel: objects whose looks and sizes no demonstration had
     shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
     check: CheckParams = field(default_factory=CheckParams)  # refuse points that cannot be right (perception failed)
+    placement: PlacementParams = field(default_factory=PlacementParams)  # a placement that fits its shape (depth)
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -138,7 +139,9 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         pts = PhonePoints(privileged_points(scene, T_world_cam, names), names, np.zeros((len(names), 2)),
                           np.ones(len(names)), {})
     elif p.points == "correspondence":
-        pts = correspondence_points(rgb, depth, cam, labels_file, prompt)
+        pts = correspondence_points(rgb, depth, cam, labels_file, prompt, T_base_cam=T_base_cam,
+                                    store_path=labels_file.parent / "dataset.zarr" if p.shapes else None,
+                                    placement=p.placement)
     elif p.points == "mono_depth":
         from .perception import mono_depth_points
         from geometry.aruco import tag_corners

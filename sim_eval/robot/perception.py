@@ -217,14 +217,20 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     pts = unproject(uv, lone, region)
     diag = dict(m.diag)
     if choose:
+        from stages.shapes import ObjectShape
+
         shapes_by_obj = store_shapes(str(store_path), tuple(dst))
         where = {n: k for k, n in enumerate(src)}  # label name -> row in src / dst order
         groups, shapes = {}, {}
         for g, names in labels.groups.items():
             rows = np.array([where[n] for n in names if n in where])
-            sh = next((sh for sh in shapes_by_obj.values() if sorted(sh.indices.tolist()) == sorted(rows.tolist())), None)
-            if sh is None or len(rows) != len(names):
+            # the shape of the object the group's points belong to (the oven's front is part of the oven), its
+            # points of this group
+            sh = next((sh for sh in shapes_by_obj.values() if set(rows.tolist()) <= set(sh.indices.tolist())), None)
+            if sh is None or len(rows) != len(names) or len(rows) < 3:
                 continue
+            keep = np.isin(sh.indices, rows)
+            sh = ObjectShape(sh.indices[keep], sh.points[keep], sh.spread_m[keep], sh.demonstrations)
             order = [int(np.flatnonzero(rows == i)[0]) for i in sh.indices]  # the group's points in the shape's order
             placements = [(pts[rows][order], float(conf[rows[0]]), m.diag[g]["how"], None)]
             for h in m.alternatives.get(g, []):

@@ -404,7 +404,7 @@ def test_labels_carry_through_a_known_image_warp():
     H = cv2.getRotationMatrix2D((256, 256), 25.0, 1.1)
     H[:, 2] += [12.0, -7.0]
     img = cv2.warpAffine(lab.image, H, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    uv, conf, diag, radius, region = map_labels(lab, img, CorrespondenceParams())
+    uv, conf, diag, radius, region = map_labels(lab, img, CorrespondenceParams())[:5]
     assert (radius > 5).all()
     truth = np.array([lab.points[n] for n in lab.point_names]) @ H[:, :2].T + H[:, 2]
     err = np.linalg.norm(uv - truth, axis=1)

@@ -422,8 +422,16 @@ def test_a_placement_that_fits_its_objects_shape_replaces_one_that_does_not():
     assert shape_agreement(wrong, sh, T_base_cam, p) < p.min_agree
     assert shape_agreement(on_table - [0, 0, 0.1], sh, T_base_cam, p) == 0.0  # 9 cm under the table top
     pick = lambda placements: choose_placements({"bread": placements}, {"bread": sh}, T_base_cam, p)  # noqa: E731
-    chosen, notes = pick([(wrong, 0.9, "ncc"), (on_table, 0.6, "ncc")])
-    assert chosen == {"bread": 1} and "kept placement 1" in notes["bread"]
+    chosen, notes, agreement = pick([(wrong, 0.9, "ncc"), (on_table, 0.6, "ncc")])
+    assert chosen == {"bread": 1} and "kept placement 1" in notes["bread"] and agreement == {"bread": 1.0}
     assert pick([(on_table, 0.9, "ncc"), (wrong, 0.95, "ncc")])[0] == {"bread": 0}
     assert pick([(wrong, 0.9, "ncc"), (on_table, 0.3, "ncc")])[0] == {"bread": 0}
-    assert pick([(wrong, 0.9, "ncc"), (on_table - [0, 0, 0.1], 0.6, "ncc")])[0] == {"bread": 0}
+    chosen, _, agreement = pick([(wrong, 0.9, "ncc"), (on_table - [0, 0, 0.1], 0.6, "ncc")])
+    assert chosen == {"bread": 0} and agreement["bread"] < p.min_agree
+    # a kept placement that fits the shape nowhere is refused (check_points, CheckParams.misfit)
+    from sim_eval.robot.perception import CheckParams, PhonePoints, check_points
+
+    seen = PhonePoints(wrong + [0.3, 0.4, 0], [f"bread/{k}" for k in range(6)], np.zeros((6, 2)), np.ones(6),
+                       {"bread": {"how": "ncc", "confidence": 0.9, "shape_agreement": 0.0}})
+    assert any("fits its mean shape nowhere" in w for w in check_points(seen, T_base_cam, p=CheckParams(misfit=True)))
+    assert check_points(seen, T_base_cam) == []  # off by default

@@ -149,16 +149,17 @@ def shape_agreement(points_cam: np.ndarray, shape, T_base_cam: np.ndarray, p: Pl
 
 
 def choose_placements(groups: dict[str, list[tuple[np.ndarray, float, str]]], shapes: dict, T_base_cam: np.ndarray,
-                      p: PlacementParams) -> tuple[dict[str, int], dict[str, str]]:
+                      p: PlacementParams) -> tuple[dict[str, int], dict[str, str], dict[str, float]]:
     """Per group, the index of the placement to keep among ``groups[g]`` = [(points_cam (n, 3), confidence,
     how), ...], the matcher's kept one first, then its alternatives best first; ``shapes`` maps a group to its
-    object's mean shape (groups without one keep their first). Also a note per group that changed."""
-    chosen, notes = {}, {}
+    object's mean shape (groups without one keep their first). Also a note per group that changed, and the
+    kept placement's agreement per group that has a shape."""
+    chosen, notes, agreement = {}, {}, {}
     for g, placements in groups.items():
         chosen[g] = 0
-        if g not in shapes or len(placements) < 2:
+        if g not in shapes:
             continue
-        agree0 = shape_agreement(placements[0][0], shapes[g], T_base_cam, p)
+        agree0 = agreement[g] = shape_agreement(placements[0][0], shapes[g], T_base_cam, p)
         if agree0 >= p.min_agree:
             continue
         for k, (P, c, how) in enumerate(placements[1:], 1):
@@ -166,11 +167,11 @@ def choose_placements(groups: dict[str, list[tuple[np.ndarray, float, str]]], sh
                 break
             a = shape_agreement(P, shapes[g], T_base_cam, p)
             if a >= p.replace_agree:
-                chosen[g] = k
+                chosen[g], agreement[g] = k, a
                 notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, shape {a:.0%}) over the matcher's "
                             f"({placements[0][2]}, {placements[0][1]:.2f}, shape {agree0:.0%})")
                 break
-    return chosen, notes
+    return chosen, notes, agreement
 
 
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
@@ -238,15 +239,18 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 region_h = np.repeat(back(h.outline)[None], len(rows), 0)
                 placements.append((unproject(uv_h, lone[rows], region_h)[order], h.confidence, h.how, (uv_h, region_h)))
             groups[g], shapes[g] = placements, sh
-        chosen, notes = choose_placements({g: [q[:3] for q in v] for g, v in groups.items()}, shapes, T_base_cam, placement)
+        chosen, notes, agreement = choose_placements({g: [q[:3] for q in v] for g, v in groups.items()}, shapes,
+                                                     T_base_cam, placement)
         for g, k in chosen.items():
+            if g in agreement:
+                diag[g] = {**diag[g], "shape_agreement": agreement[g]}
             if k == 0:
                 continue
             rows = np.array([where[n] for n in labels.groups[g]])
             P, c, how, (uv_h, region_h) = groups[g][k]
             inv = np.argsort([int(np.flatnonzero(rows == i)[0]) for i in shapes[g].indices])
             pts[rows], uv[rows], conf[rows] = P[inv], uv_h, c
-            diag[g] = {"how": how, "confidence": c, "placement": notes[g]}
+            diag[g] = {"how": how, "confidence": c, "placement": notes[g], "shape_agreement": agreement[g]}
     return PhonePoints(pts, dst, uv, conf, diag)
 
 
@@ -274,12 +278,17 @@ class CheckParams:
     ArUco calibration gives the table plane). Chosen on the dev split: the scenes so refused had points
     0.4-1.4 m off (a group matched on the wall behind the table); refusing scenes whose objects fit no
     consistent mean shape too was tried and dropped: it refused 5 of 45 scenes whose points were 1-5 cm off,
-    4 of which the policy then succeeded on."""
+    4 of which the policy then succeeded on. With ``misfit`` (off by default), a group whose kept placement,
+    read with depth, fits its object's mean shape nowhere (``shape_agreement`` 0: no three of its points
+    within ``PlacementParams.inlier_m`` of one placement of the shape) is refused too. On bread's 60 dev
+    scenes it refused 4: 3 placed 24-46 cm off, and 1 whose points the shapes stage put back within 17 mm;
+    successes 54 -> 52 (docs/benchmarks.md 2026-12-24 (a)), so it is not the default."""
 
     enabled: bool = True
     max_reach_m: float = 1.2
     min_height_m: float = -0.05
     max_height_m: float = 0.6
+    misfit: bool = False
 
 
 def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float = 0.0,
@@ -287,6 +296,9 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
     """The reasons (empty: none) why the object points ``pts`` (phone frame) cannot be where the scene is."""
     p = p or CheckParams()
     why = []
+    if p.misfit:
+        why += [f"{g} fits its mean shape nowhere (depth)" for g, d in pts.groups.items()
+                if isinstance(d, dict) and d.get("shape_agreement") == 0.0]
     if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back
         why.append("points without depth: " + ", ".join(n for n, q in zip(pts.names, pts.points_cam) if not np.isfinite(q).all()))
     P = se3.apply(T_base_cam, np.nan_to_num(pts.points_cam)[None])[0]

@@ -8,7 +8,9 @@
   Confidence per group: the ECC correlation.
 
 Interface (``Matcher``): ``match(labels, image, params, exclude, further_view) -> {group: GroupMatch}``,
-registered in ``stages.backends`` as ``correspondence`` / ``classical``.
+registered in ``stages.backends`` as ``correspondence`` / ``classical``. A backend may also report the other
+placements it scored (``GroupMatch.alternatives``, empty by default); the robot's phone chooses among them
+with depth (``sim_eval.robot.perception.choose_placements``), the stages keep the backend's choice.
 """
 from __future__ import annotations
 

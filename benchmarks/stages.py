@@ -153,11 +153,11 @@ def dag_throughput(out: Path, episodes: int) -> dict:
     _cli(out, "dataset", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--no-record", "--quiet", "--only", "ingest")
     rows = {}
     for w in (1, 2):  # ingest cached: the processing stages only
-        for st in ("hand_fusion", "actions", "correspondence", "tracking", "epipolar_filter", "triangulate", "episode",
-                   "outliers", "augment", "quality"):
-            shutil.rmtree(out / "cache" / st, ignore_errors=True)
+        for st in (p for p in (out / "cache").iterdir() if p.is_dir() and p.name != "ingest"):
+            shutil.rmtree(st)
+        # --full: plan every key (else the up-to-date check of the run before sees nothing changed and skips them all)
         rows[w] = _cli(out, "dataset", "--task", DEFAULT_TASK, "--episodes", str(episodes), "--no-record", "--quiet",
-                       "--workers", str(w))
+                       "--workers", str(w), "--full")
     print(f"whole DAG after ingest on {episodes} bread episodes: 1 worker {rows[1]:.1f} s "
           f"({episodes / rows[1]:.2f} episodes/s), 2 workers {rows[2]:.1f} s ({episodes / rows[2]:.2f} episodes/s): "
           f"{rows[1] / rows[2]:.2f}x")

@@ -263,35 +263,41 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
         return m
     uv, conf, diag, radius, region = uv.copy(), conf.copy(), dict(diag), radius.copy(), region.copy()
     alts = None if m.alternatives is None else {g: list(a) for g, a in m.alternatives.items()}
-    pool: dict[str, list[Hypothesis]] = {}  # a retried group's placements, its plain one first
+    pool: dict[str, list[Hypothesis]] = {g: [] for g in weak}  # a retried group's placements, its plain one first
+    kept: dict[str, int | None] = {}  # the index in pool of the placement the group keeps
+
+    def add(g: str, uv_g: np.ndarray, c: float, outline: np.ndarray, how: str) -> int | None:
+        if not np.isfinite(uv_g).all():
+            return None
+        pool[g].append(Hypothesis(uv_g, c, outline[np.isfinite(outline).all(1)], how))
+        return len(pool[g]) - 1
+
     if alts is not None:
         for g in weak:
             idx = [labels.point_names.index(n) for n in labels.groups[g]]
-            outline = region[idx[0]]
-            pool[g] = ([Hypothesis(uv[idx].copy(), float(conf[idx[0]]), outline[np.isfinite(outline).all(1)], diag[g]["how"])]
-                       if np.isfinite(uv[idx]).all() else [])
+            kept[g] = add(g, uv[idx].copy(), float(conf[idx[0]]), region[idx[0]], diag[g]["how"])
     H, W = image.shape[:2]
     for axis, f in stretches:
         size = (int(round(W * f)), H) if axis == 0 else (W, int(round(H * f)))
         ex = None if exclude is None else cv2.resize(exclude.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
         mt = map_labels(labels, cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), p, ex, alternatives)
         uv_t, conf_t, diag_t, radius_t, region_t = mt[:5]
-        uv_t, region_t = uv_t.copy(), region_t.copy()
         back = (W if axis == 0 else H) / size[axis]
-        uv_t[:, axis] = (uv_t[:, axis] + 0.5) * back - 0.5
-        region_t[..., axis] = (region_t[..., axis] + 0.5) * back - 0.5
+
+        def unstretch(a: np.ndarray) -> np.ndarray:  # stretched px -> ``image`` px along the axis
+            a = a.copy()
+            a[..., axis] = (a[..., axis] + 0.5) * back - 0.5
+            return a
+
+        uv_t, region_t = unstretch(uv_t), unstretch(region_t)
+        tag = f" (stretched {'xy'[axis]} x{f})"
+        stretched_at = {}
         if alts is not None:  # the stretched run's placements too, mapped back to ``image``
-            tag = f" (stretched {'xy'[axis]} x{f})"
             for g in weak:
                 idx = [labels.point_names.index(n) for n in labels.groups[g]]
-                if np.isfinite(uv_t[idx]).all():
-                    outline = region_t[idx[0]]
-                    pool[g].append(Hypothesis(uv_t[idx], float(conf_t[idx[0]]), outline[np.isfinite(outline).all(1)],
-                                              diag_t[g]["how"] + tag))
+                stretched_at[g] = add(g, uv_t[idx], float(conf_t[idx[0]]), region_t[idx[0]], diag_t[g]["how"] + tag)
                 for h in mt.alternatives[g]:
-                    u, o = h.uv.copy(), h.outline.copy()
-                    u[:, axis], o[:, axis] = (u[:, axis] + 0.5) * back - 0.5, (o[:, axis] + 0.5) * back - 0.5
-                    pool[g].append(Hypothesis(u, h.confidence, o, h.how + tag))
+                    add(g, unstretch(h.uv), h.confidence, unstretch(h.outline), h.how + tag)
         for g in weak:
             if diag_t[g]["confidence"] > diag[g]["confidence"]:
                 idx = [labels.point_names.index(n) for n in labels.groups[g]]
@@ -301,12 +307,11 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
                     region = np.concatenate([region, np.full((len(region), region_t.shape[1] - region.shape[1], 2), np.nan)], 1)
                 region[idx] = np.nan
                 region[idx, :region_t.shape[1]] = region_t[idx]
-                diag[g] = {"how": f"{diag_t[g]['how']} (stretched {'xy'[axis]} x{f})", "confidence": diag_t[g]["confidence"]}
+                diag[g] = {"how": diag_t[g]["how"] + tag, "confidence": diag_t[g]["confidence"]}
+                kept[g] = stretched_at.get(g)
     if alts is not None:  # a retried group's alternatives: every placement but the one kept
         for g, placed in pool.items():
-            kept = next((i for i, h in enumerate(placed) if h.how == diag[g]["how"]
-                         and h.confidence == float(diag[g]["confidence"])), None)
-            alts[g] = sorted([h for i, h in enumerate(placed) if i != kept] + alts[g], key=lambda h: -h.confidence)
+            alts[g] = sorted([h for i, h in enumerate(placed) if i != kept[g]] + alts[g], key=lambda h: -h.confidence)
     return MappedLabels(uv, conf, diag, radius, region, alts)
 
 

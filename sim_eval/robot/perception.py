@@ -221,36 +221,30 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
         from stages.shapes import ObjectShape
 
         shapes_by_obj = store_shapes(str(store_path), tuple(dst))
-        where = {n: k for k, n in enumerate(src)}  # label name -> row in src / dst order
-        groups, shapes = {}, {}
+        row = {n: k for k, n in enumerate(src)}  # label name -> row in src / dst order
+        groups, shapes, uvs = {}, {}, {}
         for g, names in labels.groups.items():
-            rows = np.array([where[n] for n in names if n in where])
-            # the shape of the object the group's points belong to (the oven's front is part of the oven), its
-            # points of this group
-            sh = next((sh for sh in shapes_by_obj.values() if set(rows.tolist()) <= set(sh.indices.tolist())), None)
+            rows = [row[n] for n in names if n in row]
+            # the shape of the object the group's points belong to (the oven's front is part of the oven)
+            sh = next((sh for sh in shapes_by_obj.values() if set(rows) <= set(sh.indices.tolist())), None)
             if sh is None or len(rows) != len(names) or len(rows) < 3:
                 continue
-            keep = np.isin(sh.indices, rows)
-            sh = ObjectShape(sh.indices[keep], sh.points[keep], sh.spread_m[keep], sh.demonstrations)
-            order = [int(np.flatnonzero(rows == i)[0]) for i in sh.indices]  # the group's points in the shape's order
-            placements = [(pts[rows][order], float(conf[rows[0]]), m.diag[g]["how"], None)]
-            for h in m.alternatives.get(g, []):
-                uv_h = back(h.uv)
-                region_h = np.repeat(back(h.outline)[None], len(rows), 0)
-                placements.append((unproject(uv_h, lone[rows], region_h)[order], h.confidence, h.how, (uv_h, region_h)))
-            groups[g], shapes[g] = placements, sh
-        chosen, notes, agreement = choose_placements({g: [q[:3] for q in v] for g, v in groups.items()}, shapes,
-                                                     T_base_cam, placement)
+            at = [int(np.flatnonzero(sh.indices == r)[0]) for r in rows]  # the group's points, in its own order
+            shapes[g] = ObjectShape(np.array(rows), sh.points[at], sh.spread_m[at], sh.demonstrations)
+            alts = m.alternatives.get(g, [])
+            uvs[g] = [uv[rows]] + [back(h.uv) for h in alts]
+            groups[g] = [(pts[rows], float(conf[rows[0]]), m.diag[g]["how"])] + [
+                (unproject(u, lone[rows], np.repeat(back(h.outline)[None], len(rows), 0)), h.confidence, h.how)
+                for u, h in zip(uvs[g][1:], alts)]
+        chosen, notes, agreement = choose_placements(groups, shapes, T_base_cam, placement)
         for g, k in chosen.items():
             if g in agreement:
                 diag[g] = {**diag[g], "shape_agreement": agreement[g]}
-            if k == 0:
-                continue
-            rows = np.array([where[n] for n in labels.groups[g]])
-            P, c, how, (uv_h, region_h) = groups[g][k]
-            inv = np.argsort([int(np.flatnonzero(rows == i)[0]) for i in shapes[g].indices])
-            pts[rows], uv[rows], conf[rows] = P[inv], uv_h, c
-            diag[g] = {"how": how, "confidence": c, "placement": notes[g], "shape_agreement": agreement[g]}
+            if k > 0:
+                P, c, how = groups[g][k]
+                rows = shapes[g].indices
+                pts[rows], uv[rows], conf[rows] = P, uvs[g][k], c
+                diag[g] = {"how": how, "confidence": c, "placement": notes[g], "shape_agreement": agreement[g]}
     return PhonePoints(pts, dst, uv, conf, diag)
 
 

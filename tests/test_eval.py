@@ -437,3 +437,36 @@ def test_a_placement_that_fits_its_objects_shape_replaces_one_that_does_not():
                        {"bread": {"how": "ncc", "confidence": 0.9, "shape_agreement": 0.0}})
     assert any("fits its mean shape nowhere" in w for w in check_points(seen, T_base_cam, p=CheckParams(misfit=True)))
     assert check_points(seen, T_base_cam) == []  # off by default
+
+
+def test_an_objects_shape_placed_by_its_pixels_stands_wrong_depth_readings():
+    """place_by_pixels with a known shape (a bowl's centre and four wall points, 20 cm across) seen 0.9 m away:
+    pixels within 1 px, depth readings within 3 mm except three that read a wall in front of them, 6-10 cm
+    too near. The rigid fit to the readings alone (``stages.shapes.complete``) leaves points 4 cm or more off;
+    the placement by pixels puts every one within 1.5 cm. With every reading right it changes them by a few mm,
+    and with two points matched and read it does not place the object."""
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import PixelFitParams, place_by_pixels
+    from stages.shapes import ObjectShape, complete
+
+    rng = np.random.default_rng(0)
+    cam = Camera("pinhole", 640, 480, (500.0, 500.0, 320.0, 240.0))
+    shape = np.array([[0, 0, 0], [0.08, 0.05, -0.03], [0.08, -0.05, -0.03], [-0.1, 0.05, -0.03], [-0.1, -0.05, -0.03]])
+    shape = shape - shape.mean(0)
+    R = np.array([[1, 0, 0], [0, np.cos(1.0), -np.sin(1.0)], [0, np.sin(1.0), np.cos(1.0)]])  # seen from above
+    true = shape @ R.T + [0.05, 0.02, 0.9]
+    uv = cam.project(true)[0] + rng.uniform(-1, 1, (5, 2))
+    read = true + rng.normal(0, 0.002, true.shape)
+    for k, near_m in ((2, 0.06), (3, 0.08), (4, 0.10)):  # along the ray: the pixel stays, the depth is wrong
+        read[k] *= 1 - near_m / true[k, 2]
+    assert np.all(np.linalg.norm(read - true, axis=1)[2:] > 0.05)
+    by_depth, _, _ = complete(read, np.ones(5), {"bowl": ObjectShape(np.arange(5), shape, np.full(5, 0.003), 20)})
+    assert np.max(np.linalg.norm(by_depth - true, axis=1)) > 0.04
+    placed = place_by_pixels(shape, uv, read, cam)
+    assert np.max(np.linalg.norm(placed - true, axis=1)) < 0.015
+    good = true + rng.normal(0, 0.002, true.shape)
+    assert np.max(np.linalg.norm(place_by_pixels(shape, uv, good, cam) - true, axis=1)) < 0.006
+    few = read.copy()
+    few[2:] = np.nan
+    assert place_by_pixels(shape, uv, few, cam) is None
+    assert place_by_pixels(shape, uv, few, cam, PixelFitParams(min_points=2)) is None  # never fewer than 3

@@ -263,6 +263,85 @@ def complete_points(pts: PhonePoints, store_path: Path) -> PhonePoints:
 
 
 @dataclass(frozen=True)
+class PixelFitParams:
+    """Each object's mean shape placed by its points' pixels, depth weighed robustly (``fit_to_pixels``). A
+    matched point's pixel is good to a few px where its depth reading may be another surface's: a bowl's wall
+    or a plate's rim in front of the labelled point, an edge reading off the object. The rigid placement of the
+    shape minimises the points' reprojection errors (``sigma_px``) and their depth errors (``sigma_m``) under a
+    Cauchy loss, so a few wrong readings of either kind pull it little; every point of the object then takes
+    the fit's position."""
+
+    enabled: bool = True
+    sigma_px: float = 3.0  # a matched point's pixel error, at the phone's resolution
+    sigma_m: float = 0.01  # a depth reading's error on the labelled surface (the phone's LiDAR, ~1 cm at 1 m)
+    min_points: int = 3  # objects with fewer matched points keep their readings
+
+
+def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
+                    p: PixelFitParams | None = None) -> np.ndarray | None:
+    """The points (n, 3), phone frame, of one object's mean ``shape`` (n, 3; its own frame) placed rigidly by
+    its points' pixels ``uv`` (n, 2) and their depth readings ``points_cam`` (n, 3), NaN rows left out: the
+    placement minimising the reprojection errors over ``p.sigma_px`` and the depth errors over ``p.sigma_m``
+    under a Cauchy loss, from the better of two starts: the rigid fit to the readings (``stages.shapes._fit``)
+    and the pixels' own PnP. None with fewer than ``p.min_points`` (at least 3) points both matched and read."""
+    import cv2
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from stages.shapes import ShapeParams, _fit, kabsch
+
+    p = p or PixelFitParams()
+    ok = np.isfinite(uv).all(1) & np.isfinite(points_cam).all(1)
+    if ok.sum() < max(p.min_points, 3):
+        return None
+    fit = _fit(shape, np.nan_to_num(points_cam), ok, ShapeParams())
+    R0, t0 = fit if fit is not None else kabsch(shape[ok], points_cam[ok])
+    S, uv_ok, z_ok = shape[ok], uv[ok], points_cam[ok, 2]
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        P = S @ Rotation.from_rotvec(x[:3]).as_matrix().T + x[3:]
+        proj, _ = camera.project(P)
+        return np.concatenate([((proj - uv_ok) / p.sigma_px).ravel(), (P[:, 2] - z_ok) / p.sigma_m])
+
+    starts = [np.concatenate([Rotation.from_matrix(R0).as_rotvec(), t0])]
+    if ok.sum() >= 4:  # the placement the pixels alone give (PnP on the undistorted rays)
+        rays = camera.unproject(uv_ok)
+        found, rvec, tvec = cv2.solvePnP(S.astype(np.float64), (rays[:, :2] / rays[:, 2:3]).astype(np.float64),
+                                         np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
+        if found and np.isfinite(tvec).all() and float(tvec[2, 0]) > 0:
+            starts.append(np.concatenate([rvec.ravel(), tvec.ravel()]))
+    sol = min((least_squares(residuals, x0, loss="cauchy", f_scale=1.0, x_scale=np.r_[[0.1] * 3, [0.01] * 3])
+               for x0 in starts), key=lambda r: r.cost)
+    P = shape @ Rotation.from_rotvec(sol.x[:3]).as_matrix().T + sol.x[3:]
+    return P if np.isfinite(P).all() else None
+
+
+def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None
+                  ) -> PhonePoints:
+    """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
+    not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``): every point
+    of the object takes the fit's position. ``groups["pixel_fit"]`` keeps, per object fitted, the median
+    reprojection error (px) of its matched points and the median distance (m) they moved."""
+    p = p or PixelFitParams()
+    if not p.enabled or not Path(store_path).exists():
+        return pts
+    out, notes = pts.points_cam.copy(), {}
+    for obj, sh in store_shapes(str(store_path), tuple(pts.names)).items():
+        if "+" in obj:
+            continue
+        idx = sh.indices
+        P = place_by_pixels(sh.points, pts.uv[idx], pts.points_cam[idx], camera, p)
+        if P is None:
+            continue
+        ok = np.isfinite(pts.uv[idx]).all(1)
+        notes[obj] = {"reprojection_px": float(np.median(np.linalg.norm(camera.project(P[ok])[0] - pts.uv[idx][ok],
+                                                                           axis=1))),
+                      "moved_m": float(np.nanmedian(np.linalg.norm(P - pts.points_cam[idx], axis=1)))}
+        out[idx] = P
+    return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "pixel_fit": notes})
+
+
+@dataclass(frozen=True)
 class CheckParams:
     """What the robot knows besides the image, used to refuse object points that cannot be right (the
     episode then records "perception failed" and the arm does not move): every point placed (a group not

@@ -26,7 +26,8 @@ from sim_eval.tasks import get_task
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import CheckParams, PhonePoints, PlacementParams, check_points, complete_points, correspondence_points, privileged_points, render_phone
+from .perception import (CheckParams, PhonePoints, PixelFitParams, PlacementParams, check_points, complete_points,
+                         correspondence_points, fit_to_pixels, privileged_points, render_phone)
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
@@ -49,6 +50,7 @@ class EvalParams:
     shapes: bool = True  # put back unplaced or disagreeing points by each object's mean shape (stages.shapes)
     check: CheckParams = field(default_factory=CheckParams)  # refuse points that cannot be right (perception failed)
     placement: PlacementParams = field(default_factory=PlacementParams)  # a placement that fits its shape (depth)
+    pixel_fit: PixelFitParams = field(default_factory=PixelFitParams)  # each object's shape placed by its pixels
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -153,6 +155,8 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     else:
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
     if p.shapes and p.points != "privileged":
+        if p.pixel_fit.enabled and p.points == "correspondence":
+            pts = fit_to_pixels(pts, cam, labels_file.parent / "dataset.zarr", p.pixel_fit)
         pts = complete_points(pts, labels_file.parent / "dataset.zarr")
     if p.check.enabled and p.points != "privileged":
         pts.groups["perception_failed"] = check_points(pts, T_base_cam, 0.0, p.check)

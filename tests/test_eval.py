@@ -470,3 +470,49 @@ def test_an_objects_shape_placed_by_its_pixels_stands_wrong_depth_readings():
     few[2:] = np.nan
     assert place_by_pixels(shape, uv, few, cam) is None
     assert place_by_pixels(shape, uv, few, cam, PixelFitParams(min_points=2)) is None  # never fewer than 3
+
+
+def test_the_placement_more_points_agree_with_is_kept():
+    """pixel_agreement, the count fit_to_pixels decides by: a point agrees with a placement where it projects
+    within ``agree_px`` of its pixel and its reading is not more than ``agree_m`` behind it. Three of five
+    readings too near (a wall in front): every point agrees with the placement by pixels, fewer with the fit
+    to the readings. An object whose front (3 of its 7 points) was matched 60 px off, on the table behind it:
+    the fit to the readings keeps the 4 right points and agrees with them; the placement by pixels, pulled by
+    the wrong ones, agrees with no more."""
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import PixelFitParams, pixel_agreement, place_by_pixels
+    from stages.shapes import ShapeParams, _fit
+
+    rng = np.random.default_rng(1)
+    cam = Camera("pinhole", 640, 480, (500.0, 500.0, 320.0, 240.0))
+    p = PixelFitParams()
+    R = np.array([[1, 0, 0], [0, np.cos(1.0), -np.sin(1.0)], [0, np.sin(1.0), np.cos(1.0)]])
+    readings_fit = lambda shape, read: (lambda f: shape @ f[0].T + f[1])(  # noqa: E731
+        _fit(shape, read, np.ones(len(shape), bool), ShapeParams()))
+
+    bowl = np.array([[0, 0, 0], [0.08, 0.05, -0.03], [0.08, -0.05, -0.03], [-0.1, 0.05, -0.03], [-0.1, -0.05, -0.03]])
+    true = bowl @ R.T + [0.05, 0.02, 0.9]
+    uv = cam.project(true)[0] + rng.uniform(-1, 1, (5, 2))
+    read = true + rng.normal(0, 0.002, true.shape)
+    for k, near_m in ((2, 0.06), (3, 0.08), (4, 0.10)):
+        read[k] *= 1 - near_m / true[k, 2]
+    by_pixels = pixel_agreement(place_by_pixels(bowl, uv, read, cam, p), uv, read, cam, p)
+    assert by_pixels == 5
+    assert pixel_agreement(true, uv, read, cam, p) == 5
+    assert pixel_agreement(true + [0.03, 0, 0], uv, read, cam, p) == 0  # 3 cm aside: 17 px off every pixel
+    nearer = true * (1 - 0.05 / true[:, 2:3])  # 5 cm nearer along the rays: the same pixels
+    assert pixel_agreement(nearer, uv, read, cam, p) == 3  # the 2 right readings lie behind it, the 3 near not
+
+    oven = np.array([[0, 0, 0], [0.3, 0, 0], [0, 0.2, 0], [0.3, 0.2, 0],  # its top
+                     [0, 0, 0.2], [0.15, 0, 0.2], [0.3, 0, 0.2]])  # its front
+    true = oven @ R.T + [-0.1, -0.05, 0.8]
+    uv = cam.project(true)[0] + rng.uniform(-1, 1, (7, 2))
+    uv[4:] += [60.0, 0.0]
+    rays = cam.unproject(uv)
+    read = true + rng.normal(0, 0.002, true.shape)
+    read[4:] = rays[4:] / rays[4:, 2:3] * (true[4:, 2:3] + 0.15)  # the table behind, at the wrong pixels
+    fitted = readings_fit(oven, read)
+    assert np.max(np.linalg.norm(fitted[:4] - true[:4], axis=1)) < 0.01
+    n_read = pixel_agreement(fitted, uv, read, cam, p)
+    assert n_read == 4
+    assert pixel_agreement(place_by_pixels(oven, uv, read, cam, p), uv, read, cam, p) <= n_read

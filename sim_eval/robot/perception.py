@@ -275,6 +275,11 @@ class PixelFitParams:
     sigma_px: float = 3.0  # a matched point's pixel error, at the phone's resolution
     sigma_m: float = 0.01  # a depth reading's error on the labelled surface (the phone's LiDAR, ~1 cm at 1 m)
     min_points: int = 3  # objects with fewer matched points keep their readings
+    # a point agrees with a placement where it projects within agree_px of its pixel and its reading lies no more
+    # than agree_m behind it (a reading in front is something in front of it); the placement by pixels replaces
+    # the rigid fit to the readings (``stages.shapes``) only where more points agree with it
+    agree_px: float = 6.0
+    agree_m: float = 0.02
 
 
 def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
@@ -316,12 +321,29 @@ def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, c
     return P if np.isfinite(P).all() else None
 
 
+def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
+                    p: PixelFitParams) -> int:
+    """How many of an object's points agree with its placement ``placed`` (n, 3): matched (``uv`` (n, 2)) and
+    read (``points_cam`` (n, 3)), projecting within ``p.agree_px`` of the pixel, the reading no more than
+    ``p.agree_m`` behind the placed point."""
+    ok = np.isfinite(uv).all(1) & np.isfinite(points_cam).all(1)
+    proj, vis = camera.project(placed)
+    with np.errstate(invalid="ignore"):
+        near = np.linalg.norm(proj - uv, axis=1) <= p.agree_px
+        front = points_cam[:, 2] - placed[:, 2] <= p.agree_m
+    return int((ok & vis & near & front).sum())
+
+
 def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None
                   ) -> PhonePoints:
     """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
-    not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``): every point
-    of the object takes the fit's position. ``groups["pixel_fit"]`` keeps, per object fitted, the median
-    reprojection error (px) of its matched points and the median distance (m) they moved."""
+    not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where more of
+    its points agree with that placement (``pixel_agreement``) than with the rigid fit to its confident readings
+    (the shapes stage's): every point of the object then takes the placement's position, and otherwise the
+    readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps, per object, both counts and which
+    was kept."""
+    from stages.shapes import ShapeParams, _fit
+
     p = p or PixelFitParams()
     if not p.enabled or not Path(store_path).exists():
         return pts
@@ -330,14 +352,19 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
         if "+" in obj:
             continue
         idx = sh.indices
-        P = place_by_pixels(sh.points, pts.uv[idx], pts.points_cam[idx], camera, p)
+        uv, read = pts.uv[idx], pts.points_cam[idx]
+        P = place_by_pixels(sh.points, uv, read, camera, p)
         if P is None:
             continue
-        ok = np.isfinite(pts.uv[idx]).all(1)
-        notes[obj] = {"reprojection_px": float(np.median(np.linalg.norm(camera.project(P[ok])[0] - pts.uv[idx][ok],
-                                                                           axis=1))),
-                      "moved_m": float(np.nanmedian(np.linalg.norm(P - pts.points_cam[idx], axis=1)))}
-        out[idx] = P
+        # the rigid fit to the confident readings, as the shapes stage's completion makes it
+        sp = ShapeParams()
+        placed = np.isfinite(read).all(1) & (pts.confidence[idx] >= sp.min_confidence)
+        fit = _fit(sh.points, np.nan_to_num(read), placed, sp)
+        n_pix = pixel_agreement(P, uv, read, camera, p)
+        n_read = -1 if fit is None else pixel_agreement(sh.points @ fit[0].T + fit[1], uv, read, camera, p)
+        notes[obj] = {"agree_pixels": n_pix, "agree_readings": n_read, "kept": n_pix >= n_read}
+        if n_pix >= n_read:
+            out[idx] = P
     return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "pixel_fit": notes})
 
 

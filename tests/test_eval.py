@@ -153,7 +153,11 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
     assert len(ep["points_cam"]) == 11 and np.isfinite(ep["points_cam"]).all()
     assert isinstance(ep["points_replaced"], list)  # the shapes completion ran on the store's shapes
     # the placement choice ran on the store's shapes: each group with a shape records its agreement
-    assert set(ep["groups"]) == {"bread", "plate"} and all(0.0 <= d["shape_agreement"] <= 1.0 for d in ep["groups"].values())
+    groups = {g: d for g, d in ep["groups"].items() if g != "pixel_fit"}
+    assert set(groups) == {"bread", "plate"} and all(0.0 <= d["shape_agreement"] <= 1.0 for d in groups.values())
+    # the placement by pixels ran on the same shapes; on this store's random shapes no pixel placement is kept
+    assert set(ep["groups"]["pixel_fit"]) == {"bread", "plate"}
+    assert not any(d["kept"] for d in ep["groups"]["pixel_fit"].values())
     assert Path(ep["video"]).stat().st_size > 1000
     assert (Path(r["dir"]) / "report.md").read_text().count("| 0 |") == 1
     assert (Path(r["dir"]) / "points.png").exists()

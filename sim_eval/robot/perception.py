@@ -277,7 +277,8 @@ class PixelFitParams:
     min_points: int = 3  # objects with fewer matched points keep their readings
     # a point agrees with a placement where it projects within agree_px of its pixel and its reading lies no more
     # than agree_m behind it (a reading in front is something in front of it); the placement by pixels replaces
-    # the rigid fit to the readings (``stages.shapes``) only where more points agree with it
+    # the rigid fit to the readings (``stages.shapes``) only where at least as many points agree with it, and at
+    # least min_points (a shape that fits no pixel is no placement)
     agree_px: float = 6.0
     agree_m: float = 0.02
 
@@ -337,9 +338,9 @@ def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, 
 def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None
                   ) -> PhonePoints:
     """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
-    not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where more of
-    its points agree with that placement (``pixel_agreement``) than with the rigid fit to its confident readings
-    (the shapes stage's): every point of the object then takes the placement's position, and otherwise the
+    not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where at least
+    as many of its points agree with that placement (``pixel_agreement``) as with the rigid fit to its confident
+    readings (the shapes stage's), and at least ``p.min_points``: every point of the object then takes the placement's position, and otherwise the
     readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps, per object, both counts and which
     was kept."""
     from stages.shapes import ShapeParams, _fit
@@ -362,8 +363,9 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
         fit = _fit(sh.points, np.nan_to_num(read), placed, sp)
         n_pix = pixel_agreement(P, uv, read, camera, p)
         n_read = -1 if fit is None else pixel_agreement(sh.points @ fit[0].T + fit[1], uv, read, camera, p)
-        notes[obj] = {"agree_pixels": n_pix, "agree_readings": n_read, "kept": n_pix >= n_read}
-        if n_pix >= n_read:
+        kept = n_pix >= max(n_read, p.min_points, 3)
+        notes[obj] = {"agree_pixels": n_pix, "agree_readings": n_read, "kept": kept}
+        if kept:
             out[idx] = P
     return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "pixel_fit": notes})
 

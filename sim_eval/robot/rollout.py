@@ -263,8 +263,9 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
             "points_cam": obs.points.points_cam.tolist(), "point_names": obs.points.names,
             "points_replaced": obs.points.groups.get("shapes", {}).get("replaced", []),
             # per group: how it was matched, its confidence, its placement's agreement with the object's shape and,
-            # where the phone took an alternative, why (perception.choose_placements)
-            "groups": {g: d for g, d in obs.points.groups.items() if isinstance(d, dict) and "how" in d},
+            # where the phone took an alternative, why (perception.choose_placements); per object, how many of its
+            # points agreed with its placement by pixels and with the fit to its readings (perception.fit_to_pixels)
+            "groups": {g: d for g, d in obs.points.groups.items() if isinstance(d, dict) and ("how" in d or g == "pixel_fit")},
             "perception_failed": failed,
             "table_height": scene.layout.table_height, "target": scene.layout.target, "split": p.split,
             "video": str(video_path) if video_path is not None else None, "tcp_path": tcp_path, "tcp_command_path": cmd_path,

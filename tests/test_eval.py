@@ -520,3 +520,17 @@ def test_the_placement_more_points_agree_with_is_kept():
     n_read = pixel_agreement(fitted, uv, read, cam, p)
     assert n_read == 4
     assert pixel_agreement(place_by_pixels(oven, uv, read, cam, p), uv, read, cam, p) <= n_read
+
+    # an object that agrees with neither placement on 3 points is refused (CheckParams.min_agreeing)
+    from sim_eval.robot.perception import CheckParams, PhonePoints, check_points
+
+    def seen(n_pix: int, n_read: int) -> PhonePoints:
+        return PhonePoints(true, [f"oven/{k}" for k in range(7)], uv, np.ones(7),
+                           {"pixel_fit": {"oven": {"agree_pixels": n_pix, "agree_readings": n_read, "kept": False}}})
+
+    T_base_cam = np.eye(4)
+    T_base_cam[2, 3] = -0.6  # the points 10-40 cm over the table top, in reach
+    assert check_points(seen(4, 4), T_base_cam) == []
+    assert check_points(seen(2, 3), T_base_cam) == []
+    assert check_points(seen(2, -1), T_base_cam) == ["oven fits its pixels nowhere (2 points agree)"]
+    assert check_points(seen(2, -1), T_base_cam, p=CheckParams(min_agreeing=0)) == []

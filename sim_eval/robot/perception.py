@@ -384,13 +384,20 @@ class CheckParams:
     read with depth, fits its object's mean shape nowhere (``shape_agreement`` 0: no three of its points
     within ``PlacementParams.inlier_m`` of one placement of the shape) is refused too. On bread's 60 dev
     scenes it refused 4: 3 placed 24-46 cm off, and 1 whose points the shapes stage put back within 17 mm;
-    successes 54 -> 52 (docs/benchmarks.md 2026-12-24 (a)), so it is not the default."""
+    successes 54 -> 52 (docs/benchmarks.md 2026-12-24 (a)), so it is not the default. An object fewer than
+    ``min_agreeing`` of whose points agree in the image (``pixel_agreement``: each within 6 px of its pixel, its
+    reading not behind it) with both its placement by pixels and the fit to its readings is refused
+    (``fit_to_pixels`` counts them)."""
 
     enabled: bool = True
     max_reach_m: float = 1.2
     min_height_m: float = -0.05
     max_height_m: float = 0.6
     misfit: bool = False
+    # an object whose matched points agree (``pixel_agreement``) on fewer than this many with both its placement by
+    # pixels and the fit to its readings fits its pixels nowhere (0: off). Chosen on 100 dev scenes per task
+    # (docs/benchmarks.md 2026-12-24 (b)): 8 of the 9 objects under 3 were more than 5 cm off
+    min_agreeing: int = 3
 
 
 def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float = 0.0,
@@ -401,6 +408,10 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
     if p.misfit:
         why += [f"{g} fits its mean shape nowhere (depth)" for g, d in pts.groups.items()
                 if isinstance(d, dict) and d.get("shape_agreement") == 0.0]
+    if p.min_agreeing:
+        why += [f"{obj} fits its pixels nowhere ({max(d['agree_pixels'], d['agree_readings'])} points agree)"
+                for obj, d in pts.groups.get("pixel_fit", {}).items()
+                if max(d["agree_pixels"], d["agree_readings"]) < p.min_agreeing]
     if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back
         why.append("points without depth: " + ", ".join(n for n, q in zip(pts.names, pts.points_cam) if not np.isfinite(q).all()))
     P = se3.apply(T_base_cam, np.nan_to_num(pts.points_cam)[None])[0]

@@ -146,7 +146,11 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
         (tmp_path / "datasets/bread" / f).write_bytes((ROOT / "datasets/bread" / f).read_bytes())
     run = train(store, tmp_path / "runs", PolicyConfig(width=32, layers=1), TrainConfig(steps=20, batch=16, eval_every=10),
                 progress=False)
-    p = EvalParams(episodes=1, horizon_steps=6, settle_s=0.2, video_episodes=1, video_width=160)
+    from sim_eval.robot.perception import CheckParams
+
+    # this store's shapes are random: its objects fit their pixels nowhere and are refused by default (below)
+    p = EvalParams(episodes=1, horizon_steps=6, settle_s=0.2, video_episodes=1, video_width=160,
+                   check=CheckParams(min_agreeing=0))
     r = evaluate("bread", ActorSpec("policy", str(run)), p, tmp_path, scheduler="sync", progress=False)
     ep = json.loads((Path(r["dir"]) / "episodes/ep000.json").read_text())
     assert ep["actor"] == "policy" and ep["steps"] == 6, ep["reason"]
@@ -163,10 +167,14 @@ def test_trained_checkpoint_rolls_out_end_to_end_and_is_cached(tmp_path):
     assert (Path(r["dir"]) / "points.png").exists()
     again = evaluate("bread", ActorSpec("policy", str(run)), p, tmp_path, scheduler="sync", progress=False)
     assert again["episodes_computed"] == 0 and again["successes"] == r["successes"]
-    # another condition is another evaluation
-    other = evaluate("bread", ActorSpec("policy", str(run)), dataclasses.replace(p, settle_s=0.3, video_episodes=0),
+    # another condition is another evaluation; with the default checks the random shapes are refused
+    other = evaluate("bread", ActorSpec("policy", str(run)),
+                     dataclasses.replace(p, settle_s=0.3, video_episodes=0, check=CheckParams()),
                      tmp_path, scheduler="sync", progress=False)
     assert other["dir"] != r["dir"] and other["episodes_computed"] == 1
+    refused = json.loads((Path(other["dir"]) / "episodes/ep000.json").read_text())
+    assert refused["phase"] == "perception failed (the arm stayed still)"
+    assert any("fits its pixels nowhere" in w for w in refused["perception_failed"])
 
     # `egozero view --eval`: the episode as a rerun recording, read back with rerun's own reader
     from rrd_read import rrd_contents

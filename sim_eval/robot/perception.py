@@ -268,8 +268,9 @@ class PixelFitParams:
     matched point's pixel is good to a few px where its depth reading may be another surface's: a bowl's wall
     or a plate's rim in front of the labelled point, an edge reading off the object. The rigid placement of the
     shape minimises the points' reprojection errors (``sigma_px``) and their depth errors (``sigma_m``) under a
-    Cauchy loss, so a few wrong readings of either kind pull it little; every point of the object then takes
-    the fit's position."""
+    Cauchy loss, so a few wrong readings of either kind pull it little. Where at least as many points agree with
+    it as with the fit to the readings (and at least ``min_points``), every point of the object takes its position.
+    Chosen on 100 dev scenes per task (docs/benchmarks.md 2026-12-24 (b))."""
 
     enabled: bool = True
     sigma_px: float = 3.0  # a matched point's pixel error, at the phone's resolution
@@ -340,9 +341,9 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
     """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
     not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where at least
     as many of its points agree with that placement (``pixel_agreement``) as with the rigid fit to its confident
-    readings (the shapes stage's), and at least ``p.min_points``: every point of the object then takes the placement's position, and otherwise the
-    readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps, per object, both counts and which
-    was kept."""
+    readings (the shapes stage's), and at least ``p.min_points``: every point of the object then takes the
+    placement's position; otherwise the readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps,
+    per object, both counts and which was kept."""
     from stages.shapes import ShapeParams, _fit
 
     p = p or PixelFitParams()

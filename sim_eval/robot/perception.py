@@ -410,9 +410,10 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
         why += [f"{g} fits its mean shape nowhere (depth)" for g, d in pts.groups.items()
                 if isinstance(d, dict) and d.get("shape_agreement") == 0.0]
     if p.min_agreeing:
-        why += [f"{obj} fits its pixels nowhere ({max(d['agree_pixels'], d['agree_readings'])} points agree)"
-                for obj, d in pts.groups.get("pixel_fit", {}).items()
-                if max(d["agree_pixels"], d["agree_readings"]) < p.min_agreeing]
+        counts = pts.groups.get("pixel_fit", {})
+        agreeing = {obj: max(d["agree_pixels"], d["agree_readings"]) for obj, d in counts.items()}
+        why += [f"{obj} fits its pixels nowhere ({n} points agree)"
+                for obj, n in agreeing.items() if n < p.min_agreeing]
     if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back
         why.append("points without depth: " + ", ".join(n for n, q in zip(pts.names, pts.points_cam) if not np.isfinite(q).all()))
     P = se3.apply(T_base_cam, np.nan_to_num(pts.points_cam)[None])[0]

@@ -155,7 +155,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     else:
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
     if p.shapes and p.points != "privileged":
-        if p.pixel_fit.enabled and p.points == "correspondence":
+        if p.points == "correspondence":  # fit_to_pixels returns pts as they are where it is off
             pts = fit_to_pixels(pts, cam, labels_file.parent / "dataset.zarr", p.pixel_fit)
         pts = complete_points(pts, labels_file.parent / "dataset.zarr")
     if p.check.enabled and p.points != "privileged":

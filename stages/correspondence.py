@@ -53,6 +53,11 @@ class CorrespondenceParams:
     # phone side uses OBLIQUE_STRETCHES
     stretches: tuple[tuple[int, float], ...] = ()
     stretch_below: float = 0.5
+    # not in the paper: a first frame wider than this is matched downscaled to this width, and its pixels scaled
+    # back. The classical matcher's sizes (NCC's scales, ECC's and the refinement's windows) are tuned at 512 px;
+    # at Aria's 1408 px its grounding put the loaf 30-50 cm away in 3 of 8 kept demonstrations
+    # (docs/benchmarks.md 2026-12-21 (g)). 0 = every frame at its own resolution
+    match_width_px: int = 512
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
         try:
@@ -315,6 +320,31 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
     return MappedLabels(uv, conf, diag, radius, region, alts)
 
 
+def map_labels_at_width(labels: Labels, image: np.ndarray, p: CorrespondenceParams, exclude: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray, np.ndarray]:
+    """``map_labels_stretched`` on ``image`` (H, W, 3) downscaled to ``p.match_width_px`` where it is wider (the
+    labels rescaled to the frame that is matched, ``exclude`` (H, W) with it). Returns uv (N, 2), confidence
+    (N,), diagnostics, object radius (N,) px and outlines (N, P, 2), all in ``image`` pixels."""
+    import cv2
+
+    H, W = image.shape[:2]
+    s = 1.0
+    if p.match_width_px and W > p.match_width_px:
+        s = p.match_width_px / W
+        size = (p.match_width_px, int(round(H * s)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        if exclude is not None:
+            exclude = cv2.resize(exclude.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+    if image.shape != labels.image.shape:
+        labels = labels.rescaled(image.shape[1], image.shape[0])
+    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, p, exclude)[:5]
+    if s != 1.0:  # matched px -> ``image`` px (pixel centres at integers)
+        back = np.array([W / image.shape[1], H / image.shape[0]])
+        uv, region_uv = (uv + 0.5) * back - 0.5, (region_uv + 0.5) * back - 0.5
+        radius = radius * np.sqrt(back.prod())
+    return uv, conf, diag, radius, region_uv
+
+
 def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
     return Path(dataset_dir) / p.labels  # an absolute p.labels stays as it is
 
@@ -325,13 +355,10 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     path = labels_path(params, inputs.context["dataset_dir"])
     labels = Labels.load(path)
     image = ing["first_rgb"]
-    if image.shape != labels.image.shape:
-        labels = labels.rescaled(image.shape[1], image.shape[0])
-
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, params, exclude)[:5]
+    uv, conf, diag, radius, region_uv = map_labels_at_width(labels, image, params, exclude)
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]

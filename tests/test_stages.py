@@ -417,6 +417,31 @@ def test_labels_carry_through_a_known_image_warp():
         assert np.abs(region[i, :len(outline)] - outline).max() < 2.0
 
 
+def test_a_full_resolution_frame_is_matched_at_the_working_width_and_its_pixels_scaled_back():
+    """A 1408 px frame (Aria's full resolution) is matched at ``match_width_px`` (512) and its pixels, object radii
+    and outlines come back in the frame's own pixels; a frame at the working width is matched as it is."""
+    import cv2
+
+    from stages.correspondence import map_labels_at_width, map_labels_stretched
+
+    lab = _labels()
+    H = cv2.getRotationMatrix2D((256, 256), 25.0, 1.1)
+    H[:, 2] += [12.0, -7.0]
+    img = cv2.warpAffine(lab.image, H, (512, 512), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    big = cv2.resize(img, (1408, 1408), interpolation=cv2.INTER_CUBIC)
+    s = 1408 / 512
+    truth = np.array([lab.points[n] for n in lab.point_names]) @ H[:, :2].T + H[:, 2]
+    uv, conf, diag, radius, region = map_labels_at_width(lab, big, CorrespondenceParams(), None)
+    err = np.linalg.norm(uv - ((truth + 0.5) * s - 0.5), axis=1)
+    assert np.median(err) < 0.5 * s and err.max() < 2.0 * s and (conf > 0.5).all(), (err, diag)
+    uv5, conf5, _, radius5, region5 = map_labels_at_width(lab, img, CorrespondenceParams(), None)
+    plain = map_labels_stretched(lab, img, CorrespondenceParams())
+    assert np.array_equal(uv5, plain.uv) and np.array_equal(conf5, plain.confidence)
+    assert np.allclose(radius, radius5 * s, rtol=0.05)
+    ok = np.isfinite(region).all(-1)
+    assert ok.sum() > 10 and np.abs(region[ok] - ((region5[ok] + 0.5) * s - 0.5)).max() < 3.0 * s
+
+
 def test_a_further_reference_view_is_chosen_where_the_main_one_shows_another_side():
     import cv2
 

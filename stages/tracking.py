@@ -58,6 +58,11 @@ class TrackingParams:
     hand_margin_px: float = 3.0
     max_frames: int = 0  # 0: every frame before the first grasp
     min_confidence: float = 0.5  # correspondences below it are not tracked
+    # not in the paper: frames wider than this are tracked downscaled to this width (the backend's windows are
+    # sized at 512 px and scale with the frame; at Aria's 1408 px their cost grows with the square), the pixels
+    # scaled back. 0 = every frame at its own resolution. Chosen on 10 dev demonstrations at 1408 px
+    # (docs/benchmarks.md 2026-12-24 (c))
+    track_width_px: int = 704
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
         resolved = backends.get("tracking", self.backend).params(self.backend_params)
@@ -208,6 +213,47 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
     return out, ok, A
 
 
+class ScaledFrames:
+    """A ``FrameSequence`` (F, H, W, 3) downscaled to ``width`` px (INTER_AREA; the aspect kept) as it is decoded:
+    ``shape`` the scaled one, ``scale`` the factor."""
+
+    def __init__(self, frames, width: int):
+        F, H, W, C = frames.shape
+        self.frames, self.size = frames, (int(width), int(round(H * width / W)))
+        self.scale = width / W
+        self.shape = (F, self.size[1], self.size[0], C)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self):
+        import cv2
+
+        return (cv2.resize(f, self.size, interpolation=cv2.INTER_AREA) for f in self.frames)
+
+
+def scale_masks(masks: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """(F, H, W) uint8 masks resized to (F, h, w) (nearest: a pixel is masked where the nearest full one is)."""
+    import cv2
+
+    return np.stack([cv2.resize(m, (hw[1], hw[0]), interpolation=cv2.INTER_NEAREST) for m in masks]) if len(masks) \
+        else np.zeros((0, *hw), np.uint8)
+
+
+def track_at_width(fn, frames, uv0: np.ndarray, occluded: np.ndarray, p, object_radius_px: np.ndarray,
+                   object_region_uv0: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The tracking backend ``fn`` on ``frames`` (F, H, W, 3) downscaled to ``width`` px where they are wider
+    (``ScaledFrames``; 0: as they are): uv0 (N, 2), the masks ``occluded`` (F, H, W), the radii (N,) and
+    outlines (N, P, 2) scaled with them, the tracked uv (N, F, 2) scaled back to the frames' own pixels."""
+    if not width or frames.shape[2] <= width:
+        return fn(frames, uv0, occluded, p, object_radius_px, object_region_uv0=object_region_uv0)
+    small = ScaledFrames(frames, width)
+    s = small.scale
+    uv, vis = fn(small, (uv0 + 0.5) * s - 0.5, scale_masks(occluded, small.shape[1:3]), p, object_radius_px * s,
+                 object_region_uv0=(object_region_uv0 + 0.5) * s - 0.5)
+    return (uv + 0.5) / s - 0.5, vis
+
+
 @stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams,
        reads_recording=True)
 def tracking(inputs, params: TrackingParams) -> Output:
@@ -229,8 +275,8 @@ def tracking(inputs, params: TrackingParams) -> Output:
     uv0 = co["uv0"].copy()
     uv0[co["confidence"] < params.min_confidence] = np.nan
     frames = FrameSequence(Path(inputs.source.path), ing["frame_index"][:F], *ing.attrs["image_size"])  # decoded as used
-    uv, vis = backend.fn(frames, uv0, masks, backend.params(params.backend_params), co["object_radius_px"],
-                         object_region_uv0=co["region_uv0"])
+    uv, vis = track_at_width(backend.fn, frames, uv0, masks, backend.params(params.backend_params),
+                             co["object_radius_px"], co["region_uv0"], params.track_width_px)
     return Output(arrays={"uv": uv, "visible": vis, "frames": np.arange(F),
                           "hand_mask_frac": masks.reshape(F, -1).mean(1) / 255.0},
                   attrs={"point_names": co.attrs["point_names"], "first_grasp": first_grasp,

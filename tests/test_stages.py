@@ -548,6 +548,35 @@ def test_lucas_kanade_tracks_a_known_motion_and_respects_the_occlusion_mask():
     assert vis.mean() > 0.9 and np.median(err) < 0.1 and err.max() < 0.5
 
 
+def test_full_resolution_frames_are_tracked_at_the_working_width_and_scaled_back():
+    """A known motion at 1408 px tracked at ``track_width_px`` (704): the tracked pixels come back in the frames'
+    own, within a pixel of the truth; the occlusion mask is scaled with the frames; a frame no wider than the
+    working width is tracked as it is, array for array."""
+    import cv2
+
+    from stages.tracking import track_at_width
+
+    lab = _labels()
+    F, s = 8, 1408 / 512
+    shifts = np.cumsum(np.tile([[3.1, -1.9]], (F, 1)), 0) - [3.1, -1.9]  # px at 1408
+    big = cv2.resize(lab.image, (1408, 1408), interpolation=cv2.INTER_CUBIC)
+    frames = np.stack([cv2.warpAffine(big, np.float32([[1, 0, d[0]], [0, 1, d[1]]]), (1408, 1408),
+                                      flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT) for d in shifts])
+    uv0 = (np.array([lab.points[n] for n in lab.point_names]) + 0.5) * s - 0.5
+    occ = np.zeros((F, 1408, 1408), np.uint8)
+    p0 = np.round(uv0[0] + shifts[4]).astype(int)
+    occ[4, p0[1] - 20:p0[1] + 21, p0[0] - 20:p0[0] + 21] = 255  # point 0 hidden in frame 4
+    radius, region = np.full(len(uv0), 40.0), np.full((len(uv0), 3, 2), np.nan)
+    uv, vis = track_at_width(lucas_kanade, frames, uv0, occ, LucasKanadeParams(), radius, region, 704)
+    assert uv.shape == (len(uv0), F, 2) and not vis[0, 4] and vis[0, 5]
+    err = np.linalg.norm(uv - (uv0[:, None] + shifts[None]), axis=-1)[vis]
+    assert vis.mean() > 0.9 and np.median(err) < 0.5 and err.max() < 1.5, err
+    small = frames[:3, ::2, ::2].copy()
+    same = track_at_width(lucas_kanade, small, uv0 / 2, occ[:3, ::2, ::2], LucasKanadeParams(), radius / 2, region, 704)
+    plain = lucas_kanade(small, uv0 / 2, occ[:3, ::2, ::2], LucasKanadeParams(), radius / 2, object_region_uv0=region)
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(same, plain))
+
+
 def test_a_small_object_is_aligned_as_a_whole_where_its_background_moves_otherwise():
     """A textured disc 9 px in radius moves 1.1 px a frame over a textured background that moves 0.2 px (it
     is farther away: parallax). A point about 2 px inside the disc's outline, tracked with a patch around it, is

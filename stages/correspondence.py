@@ -54,10 +54,10 @@ class CorrespondenceParams:
     stretches: tuple[tuple[int, float], ...] = ()
     stretch_below: float = 0.5
     # not in the paper: a first frame wider than this is matched downscaled to this width, and its pixels scaled
-    # back. The classical matcher's sizes (NCC's scales, ECC's and the refinement's windows) are tuned at 512 px;
-    # at Aria's 1408 px its grounding put the loaf 30-50 cm away in 3 of 8 kept demonstrations
-    # (docs/benchmarks.md 2026-12-21 (g)). 0 = every frame at its own resolution
-    match_width_px: int = 512
+    # back (0, the default: every frame at its own resolution). On 10 bread demonstrations at 1408 px, 512 cut the
+    # correspondence from 3.24 to 1.37 core-s a demonstration and lost precision (median 1.30 -> 2.40 px at 1408 px),
+    # the loaf's grounding failing as often (2 and 3 of 9; docs/benchmarks.md 2026-12-24 (c))
+    match_width_px: int = 0
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
         try:

@@ -418,7 +418,7 @@ def test_labels_carry_through_a_known_image_warp():
 
 
 def test_a_full_resolution_frame_is_matched_at_the_working_width_and_its_pixels_scaled_back():
-    """A 1408 px frame (Aria's full resolution) is matched at ``match_width_px`` (512) and its pixels, object radii
+    """A 1408 px frame (Aria's full resolution) is matched at ``match_width_px`` = 512 and its pixels, object radii
     and outlines come back in the frame's own pixels; a frame at the working width is matched as it is."""
     import cv2
 
@@ -431,10 +431,10 @@ def test_a_full_resolution_frame_is_matched_at_the_working_width_and_its_pixels_
     big = cv2.resize(img, (1408, 1408), interpolation=cv2.INTER_CUBIC)
     s = 1408 / 512
     truth = np.array([lab.points[n] for n in lab.point_names]) @ H[:, :2].T + H[:, 2]
-    uv, conf, diag, radius, region = map_labels_at_width(lab, big, CorrespondenceParams(), None)
+    uv, conf, diag, radius, region = map_labels_at_width(lab, big, CorrespondenceParams(match_width_px=512), None)
     err = np.linalg.norm(uv - ((truth + 0.5) * s - 0.5), axis=1)
     assert np.median(err) < 0.5 * s and err.max() < 2.0 * s and (conf > 0.5).all(), (err, diag)
-    uv5, conf5, _, radius5, region5 = map_labels_at_width(lab, img, CorrespondenceParams(), None)
+    uv5, conf5, _, radius5, region5 = map_labels_at_width(lab, img, CorrespondenceParams(match_width_px=512), None)
     plain = map_labels_stretched(lab, img, CorrespondenceParams())
     assert np.array_equal(uv5, plain.uv) and np.array_equal(conf5, plain.confidence)
     assert np.allclose(radius, radius5 * s, rtol=0.05)

@@ -282,15 +282,26 @@ class PixelFitParams:
     # least min_points (a shape that fits no pixel is no placement)
     agree_px: float = 6.0
     agree_m: float = 0.02
+    # an object that stood the same way up in the demonstrations (its shape's up axis, measured against MPS's
+    # gravity, within max_up_spread_deg of its median, median: the plate 1.8, the oven 1.9, the bowl 3.6, the
+    # slice of bread 13.7) is placed upright on the phone's table plane (the ArUco calibration's): the angle
+    # between them enters the fit over sigma_tilt_deg (the calibration's own rotation error on the dev scenes:
+    # up to 3.6 deg). False: the placement's tilt is free
+    upright: bool = True
+    sigma_tilt_deg: float = 3.0
+    max_up_spread_deg: float = 5.0
 
 
 def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
-                    p: PixelFitParams | None = None) -> np.ndarray | None:
+                    p: PixelFitParams | None = None, up_shape: np.ndarray | None = None,
+                    up_cam: np.ndarray | None = None) -> np.ndarray | None:
     """The points (n, 3), phone frame, of one object's mean ``shape`` (n, 3; its own frame) placed rigidly by
     its points' pixels ``uv`` (n, 2) and their depth readings ``points_cam`` (n, 3), NaN rows left out: the
     placement minimising the reprojection errors over ``p.sigma_px`` and the depth errors over ``p.sigma_m``
     under a Cauchy loss, from the better of two starts: the rigid fit to the readings (``stages.shapes._fit``)
-    and the pixels' own PnP. None with fewer than ``p.min_points`` (at least 3) points both matched and read."""
+    and the pixels' own PnP. Given the shape's up axis ``up_shape`` (3,) and the table's normal ``up_cam`` (3,),
+    phone frame, both unit, the angle between the placed up axis and the normal enters over
+    ``p.sigma_tilt_deg``. None with fewer than ``p.min_points`` (at least 3) points both matched and read."""
     import cv2
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
@@ -305,10 +316,16 @@ def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, c
     R0, t0 = fit if fit is not None else kabsch(shape[ok], points_cam[ok])
     S, uv_ok, z_ok = shape[ok], uv[ok], points_cam[ok, 2]
 
+    upright = up_shape is not None and up_cam is not None
+
     def residuals(x: np.ndarray) -> np.ndarray:
-        P = S @ Rotation.from_rotvec(x[:3]).as_matrix().T + x[3:]
+        R = Rotation.from_rotvec(x[:3]).as_matrix()
+        P = S @ R.T + x[3:]
         proj, _ = camera.project(P)
-        return np.concatenate([((proj - uv_ok) / p.sigma_px).ravel(), (P[:, 2] - z_ok) / p.sigma_m])
+        r = [((proj - uv_ok) / p.sigma_px).ravel(), (P[:, 2] - z_ok) / p.sigma_m]
+        if upright:  # |R up - n| is the tilt's chord: the angle, for small ones
+            r.append((R @ up_shape - up_cam) / np.radians(p.sigma_tilt_deg))
+        return np.concatenate(r)
 
     starts = [np.concatenate([Rotation.from_matrix(R0).as_rotvec(), t0])]
     if ok.sum() >= 4:  # the placement the pixels alone give (PnP on the undistorted rays)
@@ -336,26 +353,29 @@ def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, 
     return int((ok & vis & near & front).sum())
 
 
-def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None
-                  ) -> PhonePoints:
+def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None,
+                  T_base_cam: np.ndarray | None = None) -> PhonePoints:
     """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
     not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where at least
     as many of its points agree with that placement (``pixel_agreement``) as with the rigid fit to its confident
     readings (the shapes stage's), and at least ``p.min_points``: every point of the object then takes the
     placement's position; otherwise the readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps,
-    per object, both counts and which was kept."""
+    per object, both counts and which was kept. Given ``T_base_cam`` (4, 4), an object that stood upright in the
+    demonstrations (``store_up_axes``) is placed upright on the table (``p.upright``)."""
     from stages.shapes import ShapeParams, _fit
 
     p = p or PixelFitParams()
     if not p.enabled or not Path(store_path).exists():
         return pts
     out, notes = pts.points_cam.copy(), {}
+    ups = store_up_axes(str(store_path), tuple(pts.names), p.max_up_spread_deg) if p.upright else {}
+    up_cam = None if T_base_cam is None else np.asarray(T_base_cam, float)[2, :3]  # the base's z, phone frame
     for obj, sh in store_shapes(str(store_path), tuple(pts.names)).items():
         if "+" in obj:
             continue
         idx = sh.indices
         uv, read = pts.uv[idx], pts.points_cam[idx]
-        P = place_by_pixels(sh.points, uv, read, camera, p)
+        P = place_by_pixels(sh.points, uv, read, camera, p, ups.get(obj), up_cam)
         if P is None:
             continue
         # the rigid fit to the confident readings, as the shapes stage's completion makes it
@@ -440,6 +460,42 @@ def store_shapes(store_path: str, names: tuple[str, ...]) -> dict:
         raise ValueError(f"{store_path}: point names {store.point_names} differ from the evaluation's {list(names)}")
     # objects that keep their places relative to each other (a rack and the books in it) also make one shape
     return shapes_with_groups(np.stack([e.object_points for e in store.episodes if not e.augmented]), list(names))
+
+
+@lru_cache(maxsize=4)
+def store_up_axes(store_path: str, names: tuple[str, ...], max_spread_deg: float) -> dict[str, np.ndarray]:
+    """Per object with a mean shape (``store_shapes``; the objects, not the rigid groups), its up axis (3,) unit,
+    in the shape's frame: against gravity (MPS's, in each demonstration's first camera frame), the shape fitted
+    rigidly to each demonstration's points; the per-component median over the demonstrations. Only objects whose
+    axes lie within ``max_spread_deg`` of it, median (one that stood the same way up each time; a few
+    demonstrations' points are wrong)."""
+    from policies.data import load_store
+    from stages.shapes import kabsch
+
+    store = load_store(Path(store_path))
+    eps = [e for e in store.episodes if not e.augmented]
+    out = {}
+    for obj, sh in store_shapes(store_path, names).items():
+        if "+" in obj:
+            continue
+        axes = []
+        for e in eps:
+            if e.gravity is None:  # a store from before gravity was kept
+                continue
+            q = np.asarray(e.object_points, float)[sh.indices]
+            g = np.asarray(e.gravity, float)
+            if not (np.isfinite(q).all() and np.isfinite(g).all() and np.linalg.norm(g) > 0):
+                continue
+            R, _ = kabsch(sh.points, q)  # shape -> first camera frame
+            axes.append(R.T @ (-g / np.linalg.norm(g)))
+        if len(axes) < 3:
+            continue
+        axes = np.array(axes)
+        up = np.median(axes, 0)
+        up /= np.linalg.norm(up)
+        if np.median(np.degrees(np.arccos(np.clip(axes @ up, -1.0, 1.0)))) <= max_spread_deg:
+            out[obj] = up
+    return out
 
 
 def privileged_points(scene, T_world_cam: np.ndarray, names: list[str]) -> np.ndarray:

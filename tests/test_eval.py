@@ -484,6 +484,76 @@ def test_an_objects_shape_placed_by_its_pixels_stands_wrong_depth_readings():
     assert place_by_pixels(shape, uv, few, cam, PixelFitParams(min_points=2)) is None  # never fewer than 3
 
 
+def test_an_upright_object_is_placed_upright_where_its_pixels_leave_it_tilting():
+    """place_by_pixels with the shape's up axis and the table's normal: a bowl-like shape 0.9 m away whose two near
+    points are matched 8-10 px off and whose centre reads a wall 6 cm in front. Without the prior the placement
+    tilts 1.5-6 deg and its worst point is 7-12 mm off; with it, in each of 5 draws, it tilts less than 1.5 deg
+    and no point is farther off than without."""
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import PixelFitParams, place_by_pixels
+    from stages.shapes import kabsch
+
+    cam = Camera("pinhole", 640, 480, (500.0, 500.0, 320.0, 240.0))
+    shape = np.array([[0, 0, 0], [0.08, 0.05, 0.03], [0.08, -0.05, 0.03], [-0.1, 0.05, 0.03], [-0.1, -0.05, 0.03]])
+    shape = shape - shape.mean(0)
+    up_shape = np.array([0.0, 0.0, 1.0])
+    R = np.array([[1, 0, 0], [0, np.cos(2.2), -np.sin(2.2)], [0, np.sin(2.2), np.cos(2.2)]])  # seen from above
+    true = shape @ R.T + [0.05, 0.02, 0.9]
+    up_cam = R @ up_shape
+
+    def tilt_deg(P):
+        Rf, _ = kabsch(shape, P)
+        return float(np.degrees(np.arccos(np.clip((Rf @ up_shape) @ up_cam, -1.0, 1.0))))
+
+    tilts_free = []
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        uv = cam.project(true)[0] + rng.uniform(-1, 1, (5, 2))
+        uv[3] += [8, -5]
+        uv[4] += [-6, 7]
+        read = true + rng.normal(0, 0.004, true.shape)
+        read[0] *= 1 - 0.06 / true[0, 2]
+        free = place_by_pixels(shape, uv, read, cam)
+        upright = place_by_pixels(shape, uv, read, cam, PixelFitParams(), up_shape, up_cam)
+        tilts_free.append(tilt_deg(free))
+        assert tilt_deg(upright) < 1.5
+        assert np.linalg.norm(upright - true, axis=1).max() <= np.linalg.norm(free - true, axis=1).max()
+    assert max(tilts_free) > 5.0
+
+
+def test_the_up_axis_of_an_object_that_stood_upright_is_learnt_from_gravity(tmp_path):
+    """store_up_axes on a store whose plate stood upright in each demonstration (each seen from another camera
+    frame, gravity rotated with it) and whose slice lay any way up: the plate's axis, placed by its mean shape
+    in each demonstration, points against gravity within 2 deg (its points 1 mm noisy); the slice has none."""
+    from pipeline.store import write_store
+    from scipy.spatial.transform import Rotation
+    from sim_eval.robot.perception import store_shapes, store_up_axes
+    from stages.shapes import kabsch
+
+    rng = np.random.default_rng(3)
+    names = json.loads((ROOT / "datasets/bread/labels.json").read_text())["point_names"]
+    bread = rng.uniform(-0.05, 0.05, (6, 3))
+    plate = np.array([[0, 0, 0.01], [0.1, 0, 0.01], [-0.1, 0, 0.01], [0, 0.1, 0.01], [0, -0.1, 0.01]])
+    eps, gravity = {}, []
+    for k in range(8):
+        R_cam0_world = Rotation.random(random_state=k).as_matrix()  # the first camera frame's orientation
+        tilt = Rotation.random(random_state=100 + k).as_matrix()  # the slice, any way up
+        pts = np.r_[(bread @ tilt.T + [0.3, 0, 0]) @ R_cam0_world.T,
+                    (plate + rng.normal(0, 0.001, plate.shape)) @ R_cam0_world.T] + [0, 0, 0.8]
+        g = R_cam0_world @ [0.0, 0.0, -1.0]
+        gravity.append(g)
+        eps[f"ep{k:03d}"] = ({"object_points": pts.astype(np.float32), "actions": np.zeros((5, 7), np.float32),
+                              "gravity": g.astype(np.float32)}, {"source_episode": f"ep{k:03d}", "augmentation": "none"})
+    path = tmp_path / "dataset.zarr"
+    write_store(path, eps, {"task": "bread", "content_key": "test-upright", "point_names": names})
+    ups = store_up_axes(str(path), tuple(names), 5.0)
+    assert set(ups) == {"plate"}
+    sh = store_shapes(str(path), tuple(names))["plate"]
+    for (arrays, _), g in zip(eps.values(), gravity):
+        R, _ = kabsch(sh.points, arrays["object_points"][sh.indices].astype(float))
+        assert np.degrees(np.arccos(np.clip((R @ ups["plate"]) @ -g, -1.0, 1.0))) < 2.0
+
+
 def test_the_placement_more_points_agree_with_is_kept():
     """pixel_agreement, the count fit_to_pixels decides by: a point agrees with a placement where it projects
     within ``agree_px`` of its pixel and its reading is not more than ``agree_m`` behind it. Three of five

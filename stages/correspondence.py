@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from geometry.camera import Camera
-from geometry.hands import hand_masks
+from geometry.hands import INDEX_TIP, THUMB_TIP, hand_masks
 from pipeline.stage import Output, stage
 
 from . import backends
@@ -58,6 +58,12 @@ class CorrespondenceParams:
     # correspondence from 3.24 to 1.37 core-s a demonstration and lost precision (median 1.30 -> 2.40 px at 1408 px),
     # the loaf's grounding failing as often (2 and 3 of 9; docs/benchmarks.md 2026-12-24 (c))
     match_width_px: int = 0
+    # not in the paper: the groups the hand's first grasp takes (the object picked up; a task sets them). Where the
+    # matcher's placement of one does not contain the grasp point (thumb and index tips at the first grasp,
+    # projected into the first frame) within grasp_margin_px (at 512 px width), its most confident other
+    # placement that does is taken (none: the matcher's stands). Bread's slice (docs/benchmarks.md 2026-12-24 (c))
+    grasped: tuple[str, ...] = ()
+    grasp_margin_px: float = 3.0
 
     def __post_init__(self) -> None:  # the backend's resolved parameters, its defaults included, enter the key
         try:
@@ -67,6 +73,7 @@ class CorrespondenceParams:
         if any(a not in (0, 1) or not f > 0 for a, f in st):
             raise ValueError(f"correspondence.stretches: axes are 0 (x) or 1 (y), factors > 0, got {self.stretches!r}")
         object.__setattr__(self, "stretches", st)
+        object.__setattr__(self, "grasped", tuple(str(g) for g in self.grasped))
         resolved = backends.get("correspondence", self.backend).params(self.backend_params)
         object.__setattr__(self, "backend_params", dataclasses.asdict(resolved))
 
@@ -320,11 +327,46 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
     return MappedLabels(uv, conf, diag, radius, region, alts)
 
 
-def map_labels_at_width(labels: Labels, image: np.ndarray, p: CorrespondenceParams, exclude: np.ndarray | None
-                        ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray, np.ndarray]:
+def take_grasped(labels: Labels, m: MappedLabels, groups: tuple[str, ...], grasp_uv: np.ndarray,
+                 margin_px: float) -> MappedLabels:
+    """``m`` with each group of ``groups`` whose placement's outline does not contain ``grasp_uv`` (2,) px within
+    ``margin_px`` placed by its most confident alternative that does (``m.alternatives``; none: as it is)."""
+    import cv2
+
+    if m.alternatives is None or not np.isfinite(grasp_uv).all():
+        return m
+    point = (float(grasp_uv[0]), float(grasp_uv[1]))
+
+    def outside(outline: np.ndarray) -> float:  # px outside the outline (< 0: inside); inf: no outline
+        o = outline[np.isfinite(outline).all(-1)].astype(np.float32)
+        return np.inf if len(o) < 3 else -cv2.pointPolygonTest(o, point, True)
+
+    uv, conf, diag, radius, region = m.uv.copy(), m.confidence.copy(), dict(m.diag), m.radius_px.copy(), m.region_uv.copy()
+    for g in groups:
+        if g not in labels.groups:
+            raise ValueError(f"correspondence.grasped names {g!r}, not a label group ({sorted(labels.groups)})")
+        idx = [labels.point_names.index(n) for n in labels.groups[g]]
+        if outside(region[idx[0]]) <= margin_px:
+            continue
+        h = next((h for h in m.alternatives.get(g, []) if outside(h.outline) <= margin_px), None)
+        if h is None:
+            continue
+        uv[idx], conf[idx] = h.uv, h.confidence
+        if len(h.outline) > region.shape[1]:
+            region = np.concatenate([region, np.full((len(region), len(h.outline) - region.shape[1], 2), np.nan)], 1)
+        region[idx] = np.nan
+        region[idx, :len(h.outline)] = h.outline
+        radius[idx] = np.sqrt(abs(cv2.contourArea(h.outline.astype(np.float32))) / np.pi)
+        diag[g] = {"how": h.how + " (holds the first grasp)", "confidence": h.confidence}
+    return MappedLabels(uv, conf, diag, radius, region, m.alternatives)
+
+
+def map_labels_at_width(labels: Labels, image: np.ndarray, p: CorrespondenceParams, exclude: np.ndarray | None,
+                        grasp_uv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray, np.ndarray]:
     """``map_labels_stretched`` on ``image`` (H, W, 3) downscaled to ``p.match_width_px`` where it is wider (the
-    labels rescaled to the frame that is matched, ``exclude`` (H, W) with it). Returns uv (N, 2), confidence
-    (N,), diagnostics, object radius (N,) px and outlines (N, P, 2), all in ``image`` pixels."""
+    labels rescaled to the frame that is matched, ``exclude`` (H, W) with it); with ``p.grasped`` and the first
+    grasp's pixel ``grasp_uv`` (2,), the grasped groups placed where they hold it (``take_grasped``). Returns uv
+    (N, 2), confidence (N,), diagnostics, object radius (N,) px and outlines (N, P, 2), all in ``image`` pixels."""
     import cv2
 
     H, W = image.shape[:2]
@@ -337,7 +379,12 @@ def map_labels_at_width(labels: Labels, image: np.ndarray, p: CorrespondencePara
             exclude = cv2.resize(exclude.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
     if image.shape != labels.image.shape:
         labels = labels.rescaled(image.shape[1], image.shape[0])
-    uv, conf, diag, radius, region_uv = map_labels_stretched(labels, image, p, exclude)[:5]
+    grasping = bool(p.grasped) and grasp_uv is not None
+    m = map_labels_stretched(labels, image, p, exclude, alternatives=grasping)
+    if grasping:
+        m = take_grasped(labels, m, p.grasped, (np.asarray(grasp_uv, float) + 0.5) * s - 0.5,
+                         p.grasp_margin_px * image.shape[1] / 512.0)
+    uv, conf, diag, radius, region_uv = m[:5]
     if s != 1.0:  # matched px -> ``image`` px (pixel centres at integers)
         back = np.array([W / image.shape[1], H / image.shape[0]])
         uv, region_uv = (uv + 0.5) * back - 0.5, (region_uv + 0.5) * back - 0.5
@@ -349,7 +396,7 @@ def labels_path(p: CorrespondenceParams, dataset_dir: str | Path) -> Path:
     return Path(dataset_dir) / p.labels  # an absolute p.labels stays as it is
 
 
-@stage("correspondence", upstream=("ingest", "hand_fusion"), params=CorrespondenceParams)
+@stage("correspondence", upstream=("ingest", "hand_fusion", "actions"), params=CorrespondenceParams)
 def correspondence(inputs, params: CorrespondenceParams) -> Output:
     ing = inputs["ingest"]
     path = labels_path(params, inputs.context["dataset_dir"])
@@ -358,7 +405,12 @@ def correspondence(inputs, params: CorrespondenceParams) -> Output:
     hf = inputs["hand_fusion"]
     camera = Camera.from_dict(ing.attrs["camera"])
     exclude = hand_masks(hf["kp_cam0"][:1], hf["valid"][:1], np.eye(4)[None], camera, params.hand_radius_m, 4.0)[0]
-    uv, conf, diag, radius, region_uv = map_labels_at_width(labels, image, params, exclude)
+    grasp_uv = None
+    first = inputs["actions"].attrs.get("first_grasp")
+    if params.grasped and first is not None and bool(hf["valid"][first]):
+        tips = hf["kp_cam0"][first][[THUMB_TIP, INDEX_TIP]]  # the hand where it closes, first camera frame
+        grasp_uv = camera.project(tips.mean(0)[None])[0][0]
+    uv, conf, diag, radius, region_uv = map_labels_at_width(labels, image, params, exclude, grasp_uv)
     src, dst = ordered_names(labels, ing.attrs.get("prompt"))
     idx = [labels.point_names.index(n) for n in src]
     weak = [g for g, d in diag.items() if d["confidence"] < params.min_confidence]

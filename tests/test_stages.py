@@ -442,6 +442,43 @@ def test_a_full_resolution_frame_is_matched_at_the_working_width_and_its_pixels_
     assert ok.sum() > 10 and np.abs(region[ok] - ((region5[ok] + 0.5) * s - 0.5)).max() < 3.0 * s
 
 
+def test_a_grasped_object_matched_elsewhere_takes_the_placement_that_holds_the_grasp():
+    """take_grasped: the slice placed 100 px from where the hand closes takes its most confident other placement
+    whose outline holds the grasp point (not the first alternative, which does not), with its points, outline,
+    radius, confidence and how; the plate is left alone; a grasp point inside the kept outline, or no
+    alternative holding it, leaves the slice as matched; a group the labels lack is an error."""
+    from stages.correspondence import Hypothesis, MappedLabels, take_grasped
+
+    lab = _labels()
+    names, groups = lab.point_names, lab.groups
+    bi = [names.index(n) for n in groups["bread"]]
+    square = lambda c, r: np.array([[c[0] - r, c[1] - r], [c[0] + r, c[1] - r], [c[0] + r, c[1] + r], [c[0] - r, c[1] + r]])  # noqa: E731
+    uv = np.zeros((len(names), 2))
+    region = np.full((len(names), 4, 2), np.nan)
+    for g, c in (("bread", (300.0, 200.0)), ("plate", (100.0, 100.0))):
+        idx = [names.index(n) for n in groups[g]]
+        uv[idx] = np.asarray(c) + np.arange(len(idx))[:, None]
+        region[idx] = square(c, 10)
+    m = MappedLabels(uv, np.full(len(names), 0.9), {g: {"how": "ncc", "confidence": 0.9} for g in groups},
+                     np.full(len(names), 11.3), region,
+                     {"bread": [Hypothesis(np.full((len(bi), 2), 50.0), 0.8, square((50.0, 50.0), 10), "far"),
+                                Hypothesis(np.full((len(bi), 2), 200.0), 0.6, square((200.0, 200.0), 12), "here")],
+                      "plate": []})
+    grasp = np.array([203.0, 198.0])
+    out = take_grasped(lab, m, ("bread",), grasp, 3.0)
+    assert np.allclose(out.uv[bi], 200.0) and np.allclose(out.confidence[bi], 0.6)
+    assert np.allclose(out.region_uv[bi[0]], square((200.0, 200.0), 12)) and np.isclose(out.radius_px[bi[0]], 24 / np.sqrt(np.pi))
+    assert out.diag["bread"]["how"].startswith("here") and out.diag["plate"] == m.diag["plate"]
+    rest = [i for i in range(len(names)) if i not in bi]
+    assert np.array_equal(out.uv[rest], uv[rest])
+    assert np.array_equal(take_grasped(lab, m, ("bread",), np.array([305.0, 195.0]), 3.0).uv, uv)  # held already
+    assert np.array_equal(take_grasped(lab, m, ("bread",), np.array([400.0, 400.0]), 3.0).uv, uv)  # none holds it
+    assert np.allclose(take_grasped(lab, m, ("bread",), np.array([214.0, 200.0]), 3.0).uv[bi], 200.0)  # 2 px beyond
+    assert np.array_equal(take_grasped(lab, m, ("bread",), np.array([216.0, 200.0]), 3.0).uv, uv)  # 4 px beyond
+    with pytest.raises(ValueError, match="loaf"):
+        take_grasped(lab, m, ("loaf",), grasp, 3.0)
+
+
 def test_a_further_reference_view_is_chosen_where_the_main_one_shows_another_side():
     import cv2
 

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from geometry.camera import Camera
+from geometry.camera import Camera, scale_pixels
 from geometry.hands import INDEX_TIP, THUMB_TIP, hand_masks
 from pipeline.stage import Output, stage
 
@@ -182,6 +182,25 @@ class Hypothesis(NamedTuple):
     how: str
 
 
+def outline_radius(outline: np.ndarray) -> float:
+    """The apparent radius (px) of a region with ``outline`` (P, 2) px: that of the disc of its area (trackers
+    size their windows by it)."""
+    import cv2
+
+    return float(np.sqrt(abs(cv2.contourArea(outline.astype(np.float32))) / np.pi))
+
+
+def put_outline(region: np.ndarray, idx: list[int], outline: np.ndarray) -> np.ndarray:
+    """``region`` (N, P, 2), NaN-padded outlines, with rows ``idx`` set to ``outline`` (Q, 2), or one per row
+    (len(idx), Q, 2); widened (NaN) where Q > P."""
+    q = outline.shape[-2]
+    if q > region.shape[1]:
+        region = np.concatenate([region, np.full((len(region), q - region.shape[1], 2), np.nan)], 1)
+    region[idx] = np.nan
+    region[idx, :q] = outline
+    return region
+
+
 def _place(view: Labels, group: str, W: np.ndarray, ref_g: np.ndarray, img_g: np.ndarray, p,
            exclude: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """The points (n, 2) of ``group`` carried by ``W`` and refined (``refine_points``), and its outline (P, 2)."""
@@ -200,7 +219,6 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
     ``GroupMatch.alternatives``) come back too, refined as the kept one is, best first."""
     backend = backends.get("correspondence", p.backend)
     bp = backend.params(p.backend_params)
-    import cv2
 
     views = labels.all_views()
     matched: dict[str, list[tuple[int, Labels, GroupMatch]]] = {g: [] for g in labels.groups}
@@ -241,8 +259,7 @@ def map_labels(labels: Labels, image: np.ndarray, p: CorrespondenceParams,
         idx = [labels.point_names.index(n) for n in pts]
         uv[idx], outline = _place(view, g, m.W, ref_g_of(k, view), img_g, p, exclude)
         conf[idx] = m.confidence
-        area = abs(cv2.contourArea(outline.astype(np.float32)))
-        radius[idx] = np.sqrt(area / np.pi)  # the object's apparent size: trackers size their windows by it
+        radius[idx] = outline_radius(outline)
         regions.update({i: outline for i in idx})
     P = max((len(r) for r in regions.values()), default=1)
     region_uv = np.full((len(labels.point_names), P, 2), np.nan)
@@ -315,10 +332,7 @@ def map_labels_stretched(labels: Labels, image: np.ndarray, p: CorrespondencePar
                 idx = [labels.point_names.index(n) for n in labels.groups[g]]
                 uv[idx], conf[idx] = uv_t[idx], conf_t[idx]
                 radius[idx] = radius_t[idx] * np.sqrt(back)  # an area's radius scales with the root of one axis
-                if region_t.shape[1] > region.shape[1]:  # outlines NaN-padded to the longest
-                    region = np.concatenate([region, np.full((len(region), region_t.shape[1] - region.shape[1], 2), np.nan)], 1)
-                region[idx] = np.nan
-                region[idx, :region_t.shape[1]] = region_t[idx]
+                region = put_outline(region, idx, region_t[idx])  # outlines NaN-padded to the longest
                 diag[g] = {"how": diag_t[g]["how"] + tag, "confidence": diag_t[g]["confidence"]}
                 kept[g] = stretched_at.get(g)
     if alts is not None:  # a retried group's alternatives: every placement but the one kept
@@ -352,11 +366,7 @@ def take_grasped(labels: Labels, m: MappedLabels, groups: tuple[str, ...], grasp
         if h is None:
             continue
         uv[idx], conf[idx] = h.uv, h.confidence
-        if len(h.outline) > region.shape[1]:
-            region = np.concatenate([region, np.full((len(region), len(h.outline) - region.shape[1], 2), np.nan)], 1)
-        region[idx] = np.nan
-        region[idx, :len(h.outline)] = h.outline
-        radius[idx] = np.sqrt(abs(cv2.contourArea(h.outline.astype(np.float32))) / np.pi)
+        region, radius[idx] = put_outline(region, idx, h.outline), outline_radius(h.outline)
         diag[g] = {"how": h.how + " (holds the first grasp)", "confidence": h.confidence}
     return MappedLabels(uv, conf, diag, radius, region, m.alternatives)
 
@@ -382,12 +392,11 @@ def map_labels_at_width(labels: Labels, image: np.ndarray, p: CorrespondencePara
     grasping = bool(p.grasped) and grasp_uv is not None
     m = map_labels_stretched(labels, image, p, exclude, alternatives=grasping)
     if grasping:
-        m = take_grasped(labels, m, p.grasped, (np.asarray(grasp_uv, float) + 0.5) * s - 0.5,
-                         p.grasp_margin_px * image.shape[1] / 512.0)
+        m = take_grasped(labels, m, p.grasped, scale_pixels(grasp_uv, s), p.grasp_margin_px * image.shape[1] / 512.0)
     uv, conf, diag, radius, region_uv = m[:5]
     if s != 1.0:  # matched px -> ``image`` px (pixel centres at integers)
         back = np.array([W / image.shape[1], H / image.shape[0]])
-        uv, region_uv = (uv + 0.5) * back - 0.5, (region_uv + 0.5) * back - 0.5
+        uv, region_uv = scale_pixels(uv, back), scale_pixels(region_uv, back)
         radius = radius * np.sqrt(back.prod())
     return uv, conf, diag, radius, region_uv
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from geometry import se3
-from geometry.camera import Camera
+from geometry.camera import Camera, scale_pixels
 from geometry.hands import hand_masks
 from pipeline.stage import Output, stage
 
@@ -249,9 +249,9 @@ def track_at_width(fn, frames, uv0: np.ndarray, occluded: np.ndarray, p, object_
         return fn(frames, uv0, occluded, p, object_radius_px, object_region_uv0=object_region_uv0)
     small = ScaledFrames(frames, width)
     s = small.scale
-    uv, vis = fn(small, (uv0 + 0.5) * s - 0.5, scale_masks(occluded, small.shape[1:3]), p, object_radius_px * s,
-                 object_region_uv0=(object_region_uv0 + 0.5) * s - 0.5)
-    return (uv + 0.5) / s - 0.5, vis
+    uv, vis = fn(small, scale_pixels(uv0, s), scale_masks(occluded, small.shape[1:3]), p, object_radius_px * s,
+                 object_region_uv0=scale_pixels(object_region_uv0, s))
+    return scale_pixels(uv, 1.0 / s), vis
 
 
 @stage("tracking", upstream=("ingest", "hand_fusion", "actions", "correspondence"), params=TrackingParams,

@@ -368,8 +368,9 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
     if not p.enabled or not Path(store_path).exists():
         return pts
     out, notes = pts.points_cam.copy(), {}
-    ups = store_up_axes(str(store_path), tuple(pts.names), p.max_up_spread_deg) if p.upright else {}
-    up_cam = None if T_base_cam is None else np.asarray(T_base_cam, float)[2, :3]  # the base's z, phone frame
+    upright = p.upright and T_base_cam is not None
+    ups = store_up_axes(str(store_path), tuple(pts.names), p.max_up_spread_deg) if upright else {}
+    up_cam = np.asarray(T_base_cam, float)[2, :3] if upright else None  # the base's z, phone frame
     for obj, sh in store_shapes(str(store_path), tuple(pts.names)).items():
         if "+" in obj:
             continue

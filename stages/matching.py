@@ -47,6 +47,10 @@ class ClassicalParams:
     # NCC grounding searches the frame at half its resolution, and at most this wide: a coarse placement
     # needs no more (ECC then aligns at the frame's own resolution); 512 and 640 px frames: half, as always
     grounding_max_width_px: int = 360
+    # a lone point's group (a fruit's top; searched without rotation) also reports the best NCC placements at
+    # this many other places (``GroupMatch.alternatives``, ECC-refined; the kept placement is chosen as before):
+    # a caller that knows more than the image (the robot's depth, the other objects' places) may take one
+    lone_elsewhere: int = 4
 
 
 @dataclass
@@ -121,12 +125,22 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
     Placements whose centre falls on ``exclude`` (H, W) are not considered. The score is texture
     (mean-free NCC) times colour agreement (un-centred NCC of the RGB vectors, i.e. the angle between
     colours, brightness-invariant): either alone matches table or skin."""
+    return template_search_places(tmpl, mask, image, p, exclude, rotate)[0]
+
+
+def template_search_places(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: ClassicalParams,
+                           exclude: np.ndarray | None = None, rotate: bool = True, elsewhere: int = 0
+                           ) -> tuple[list[tuple[float, np.ndarray]], list[tuple[float, np.ndarray]]]:
+    """``template_search``'s placements, and the best ``elsewhere`` others at distinct places (score > 0,
+    best first): local maxima of every rotation's and scale's scores, each centre at least the template's
+    apparent radius (the largest scale's mask's) from every better placement's, the first placement's included."""
     import cv2
 
     from .masked_ncc import MaskedNCC
 
     ncc = MaskedNCC(image)  # the image's spectra once, for every rotation and scale
     best: dict[float, tuple[float, np.ndarray]] = {}
+    peaks: list[tuple[float, np.ndarray]] = []  # (score, W) local maxima, for the placements elsewhere
     for a, M, t, m in warped_templates(tmpl, mask, p, rotate):
         side = t.shape[0]
         if side >= min(image.shape[:2]) or m.sum() == 0:
@@ -141,6 +155,9 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
         _, mx, _, loc = cv2.minMaxLoc(r)
         if mx > best.get(a, (-3.0,))[0]:
             best[a] = (float(mx), _translate(*loc) @ np.vstack([M, [0, 0, 1]]))
+        if elsewhere > 0:
+            peaks += [(sc, _translate(*xy) @ np.vstack([M, [0, 0, 1]])) for sc, xy in
+                      local_maxima(r, elsewhere + 1, max(1, int(np.sqrt(m.astype(bool).sum() / np.pi))))]
     # the best of each 45-degree sector: an object's near-symmetries leave strong rivals there. A sector whose
     # best score is 0 holds no evidence (its "best" placement is wherever the arg-max broke a tie): left out
     sectors: dict[int, tuple[float, np.ndarray]] = {}
@@ -148,7 +165,33 @@ def template_search(tmpl: np.ndarray, mask: np.ndarray, image: np.ndarray, p: Cl
         k = int(a // 45)
         if v[0] > 0 and v[0] > sectors.get(k, (-3.0,))[0]:
             sectors[k] = v
-    return sorted(sectors.values(), key=lambda x: -x[0])
+    found = sorted(sectors.values(), key=lambda x: -x[0])
+    if elsewhere <= 0 or not found:
+        return found, []
+    h, w = tmpl.shape[:2]
+    centre = lambda W: apply_homography(W, np.array([[(w - 1) / 2.0, (h - 1) / 2.0]]))[0]  # noqa: E731
+    radius = max(1.0, np.sqrt(mask.astype(bool).sum() / np.pi) * max(p.scales))
+    taken, others = [centre(found[0][1])], []
+    for sc, W in sorted(peaks, key=lambda x: -x[0]):
+        if len(others) >= elsewhere or sc <= 0:
+            break
+        c = centre(W)
+        if all(np.linalg.norm(c - q) >= radius for q in taken):
+            taken.append(c)
+            others.append((float(sc), W))
+    return found, others
+
+
+def local_maxima(r: np.ndarray, n: int, sep: int) -> list[tuple[float, tuple[int, int]]]:
+    """The ``n`` best local maxima (score, (x, y)) of a score map ``r`` (H, W), best first, each the best within
+    ``sep`` px (a square window) of itself; scores <= 0 left out."""
+    import cv2
+
+    k = 2 * sep + 1
+    dil = cv2.dilate(r.astype(np.float32), np.ones((k, k), np.uint8))
+    ys, xs = np.nonzero((r >= dil) & (r > 0))
+    order = np.argsort(-r[ys, xs], kind="stable")[:n]
+    return [(float(r[ys[i], xs[i]]), (int(xs[i]), int(ys[i]))) for i in order]
 
 
 def grounding_scale(width: int, p: ClassicalParams) -> float:
@@ -391,7 +434,7 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
         tmpl_g = ref_g[y0:y1 + 1, x0:x1 + 1]
         tmask = full_mask[y0:y1 + 1, x0:x1 + 1]
         corners = np.array([[0, 0], [x1 - x0, 0], [x1 - x0, y1 - y0], [0, y1 - y0]], float)
-        cands, how = [], ""
+        cands, how, elsewhere = [], "", []
         if H is not None and _plausible(H, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
             cands.append((min(1.0, n_inl / 20.0), H, f"sift({n_inl} inliers)"))
             how = f"sift({n_inl} inliers)"
@@ -399,12 +442,14 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
             # the best placements of distinct rotations, each refined by ECC: that resolves near-symmetries
             down = lambda a: cv2.resize(a, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)  # noqa: E731
             tm = np.ascontiguousarray(ref[y0:y1 + 1, x0:x1 + 1])
-            found = template_search(down(tm), (down(tmask) > 127).astype(np.uint8) * 255,
-                                    down(np.ascontiguousarray(image)), p, None if exclude is None else down(exclude),
-                                    rotate=len(labels.groups[g]) > 1)  # a lone point: its position is all there is
+            lone = len(labels.groups[g]) == 1  # a lone point: its position is all there is
+            found, away = template_search_places(
+                down(tm), (down(tmask) > 127).astype(np.uint8) * 255, down(np.ascontiguousarray(image)), p,
+                None if exclude is None else down(exclude), rotate=not lone, elsewhere=p.lone_elsewhere if lone else 0)
             S = np.diag([1.0 / f, 1.0 / f, 1.0])
-            grounded = [(sc, S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0)), f"ncc({sc:.2f})")
-                        for sc, Wt in found[:p.candidates]]
+            to_image = lambda Wt: S @ Wt @ np.linalg.inv(S) @ np.linalg.inv(_translate(x0, y0))  # noqa: E731
+            grounded = [(sc, to_image(Wt), f"ncc({sc:.2f})") for sc, Wt in found[:p.candidates]]
+            elsewhere = [(sc, to_image(Wt), f"ncc elsewhere({sc:.2f})") for sc, Wt in away]
             cands += grounded
             how += f"{'+' if how else ''}ncc({found[0][0] if found else 0.0:.2f})"
             centres: list[np.ndarray] = []
@@ -418,7 +463,8 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
                 if Hl is not None and _plausible(Hl, poly, ref.shape, max_scale_ratio=p.max_scale_ratio):
                     cands.append((min(1.0, nl / 20.0), Hl, f"local sift({nl})"))
                     how += f"+local sift({nl})"
-        cands = [(c, W @ _translate(x0, y0), t) for c, W, t in cands]  # crop px -> image px
+        n_cands = len(cands)  # the placements elsewhere are scored as the others, and only reported
+        cands = [(c, W @ _translate(x0, y0), t) for c, W, t in cands + elsewhere]  # crop px -> image px
         scored = []  # (score, W, the group's how, the placement's own)
         for conf0, W0, tag in cands:
             W, cc = _ecc(tmpl_g, tmask, img_g, W0, p)
@@ -429,10 +475,10 @@ def classical(labels: Labels, image: np.ndarray, p: ClassicalParams,
             else:
                 cand = (conf0, W0, how, tag)
             scored.append(cand)
-        if not scored:
+        if not n_cands:
             out[g] = GroupMatch(None, 0.0, how)
         else:
-            k = max(range(len(scored)), key=lambda i: scored[i][0])  # the first of equal scores, as before
+            k = max(range(n_cands), key=lambda i: scored[i][0])  # the first of equal scores, as before
             crop = np.linalg.inv(_translate(x0, y0))
             rest = sorted((c for i, c in enumerate(scored) if i != k), key=lambda c: -c[0])
             out[g] = GroupMatch(scored[k][1] @ crop, float(scored[k][0]), scored[k][2],

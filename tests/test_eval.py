@@ -612,3 +612,30 @@ def test_the_placement_more_points_agree_with_is_kept():
     assert check_points(seen(2, 3), T_base_cam) == []
     assert check_points(seen(2, -1), T_base_cam) == ["oven fits its pixels nowhere (2 points agree)"]
     assert check_points(seen(2, -1), T_base_cam, p=CheckParams(min_agreeing=0)) == []
+
+
+def test_lone_objects_are_placed_apart_and_at_their_heights():
+    """``place_lone``: three fruits, each labelled by its top alone. The second is matched onto the first (1 px
+    away, less confident) and takes its next placement; the third is matched onto the table (0 cm over it) and,
+    with the task's heights (2.5-7 cm), takes the alternative 5 cm up, though it is less confident. A lone point
+    with no admissible placement keeps the matcher's; without heights the one on the table stays."""
+    from sim_eval.robot.perception import LoneParams, place_lone
+
+    T_base_cam = np.eye(4)  # the phone frame is the base frame here: z is the height over the table
+
+    def at(u, h):  # a placement: its pixel and its point h metres over the table
+        return np.array([u, 100.0]), np.array([u / 1000, 0.5, h])
+
+    placements = {
+        "lemon": [(*at(100, 0.05), 0.7, "ncc")],
+        "lime": [(*at(101, 0.05), 0.5, "ncc"), (*at(300, 0.045), 0.3, "elsewhere")],
+        "tangerine": [(*at(200, 0.0), 0.6, "ncc"), (*at(400, 0.05), 0.4, "elsewhere")],
+        "cherry": [(*at(500, 0.20), 0.2, "ncc"), (*at(600, 0.3), 0.1, "elsewhere")],
+    }
+    chosen, notes = place_lone(placements, T_base_cam, LoneParams(min_height_m=0.025, max_height_m=0.07))
+    assert chosen == {"lemon": 0, "lime": 1, "tangerine": 1, "cherry": 0}
+    assert set(notes) == {"lime", "tangerine"} and "0.0 cm" in notes["tangerine"]
+    chosen, _ = place_lone(placements, T_base_cam, LoneParams())
+    assert chosen == {"lemon": 0, "lime": 1, "tangerine": 0, "cherry": 0}
+    chosen, _ = place_lone(placements, T_base_cam, LoneParams(separation_px=0.5))
+    assert chosen["lime"] == 0  # 1 px apart is apart at a 0.5 px separation

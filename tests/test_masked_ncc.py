@@ -105,3 +105,36 @@ def test_template_search_gives_no_placement_without_evidence():
     tmpl = cv2.GaussianBlur((rng.random((24, 32, 3)) * 255).astype(np.uint8), (3, 3), 0)
     flat = np.full((160, 200, 3), (90, 120, 60), np.uint8)
     assert template_search(tmpl, np.full(tmpl.shape[:2], 255, np.uint8), flat, ClassicalParams()) == []
+
+
+def test_a_lone_template_reports_its_placements_elsewhere_apart_from_the_best():
+    """``template_search_places`` without rotation: a patch pasted at three places, one of them dimmed and one
+    under noise, gives the clean copy first (as ``template_search`` does) and the two others among the
+    placements elsewhere, each at least the template's radius from the better ones."""
+    from stages.matching import ClassicalParams, apply_homography, template_search, template_search_places
+
+    rng = np.random.default_rng(5)
+    tmpl = cv2.GaussianBlur((rng.random((16, 16, 3)) * 255).astype(np.uint8), (3, 3), 0)
+    mask = np.full(tmpl.shape[:2], 255, np.uint8)
+    image = cv2.GaussianBlur((rng.random((160, 240, 3)) * 60 + 100).astype(np.uint8), (7, 7), 0)
+    corners = {"clean": (20, 30), "dim": (120, 100), "noisy": (190, 40)}
+    for name, (x, y) in corners.items():
+        patch = tmpl.astype(float)
+        if name == "dim":
+            patch = patch * 0.8 + 20
+        if name == "noisy":
+            patch = patch + rng.normal(0, 25, patch.shape)
+        image[y:y + 16, x:x + 16] = np.clip(patch, 0, 255).astype(np.uint8)
+    p = ClassicalParams()
+    found, elsewhere = template_search_places(tmpl, mask, image, p, rotate=False, elsewhere=4)
+    assert [s for s, _ in found] == [s for s, _ in template_search(tmpl, mask, image, p, rotate=False)]
+    centre = lambda W: apply_homography(W, np.array([[7.5, 7.5]]))[0]  # noqa: E731
+    assert np.linalg.norm(centre(found[0][1]) - np.add(corners["clean"], 7.5)) < 1.5
+    assert 0 < len(elsewhere) <= 4 and all(0 < s <= found[0][0] for s, _ in elsewhere)
+    places = [centre(W) for _, W in elsewhere]
+    for name in ("dim", "noisy"):
+        assert min(np.linalg.norm(c - np.add(corners[name], 7.5)) for c in places) < 1.5, name
+    everything = [centre(found[0][1])] + places
+    radius = np.sqrt(mask.astype(bool).sum() / np.pi) * max(p.scales)
+    assert min(np.linalg.norm(a - b) for i, a in enumerate(everything) for b in everything[i + 1:]) >= radius
+    assert template_search_places(tmpl, mask, image, p, rotate=False)[1] == []  # none unless asked

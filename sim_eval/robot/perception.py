@@ -174,10 +174,53 @@ def choose_placements(groups: dict[str, list[tuple[np.ndarray, float, str]]], sh
     return chosen, notes, agreement
 
 
+@dataclass(frozen=True)
+class LoneParams:
+    """Where the objects that one point labels each (the fruits' tops) are placed (``place_lone``). The matcher
+    scores such a point's placements by the image alone (``stages.matching.ClassicalParams.lone_elsewhere``
+    reports the best ones elsewhere); the phone also knows the other objects' places and the table plane. Two
+    objects are not in one place: the most confident of the lone points keeps its place first, and a point within
+    ``separation_px`` of a point already placed takes its most confident placement elsewhere. A task whose lone
+    objects stand a known height above the table (``min_height_m``-``max_height_m``, the point's depth reading
+    against the calibrated table plane) skips the placements outside it. Where no placement qualifies, the
+    matcher's stands."""
+
+    enabled: bool = True
+    separation_px: float = 8.0  # at the phone's resolution; a fruit's apparent radius there is 8-15 px
+    min_height_m: float = float("-inf")
+    max_height_m: float = float("inf")
+
+
+def place_lone(placements: dict[str, list[tuple[np.ndarray, np.ndarray, float, str]]], T_base_cam: np.ndarray,
+               p: LoneParams) -> tuple[dict[str, int], dict[str, str]]:
+    """Per lone group, the index of the placement to keep among ``placements[g]`` = [(uv (2,) px, point_cam
+    (3,) phone frame (NaN: no depth), confidence, how), ...], the matcher's kept one first, then its
+    alternatives best first: the groups in order of their kept confidence, each taking its first placement
+    that has depth, lies within ``p``'s heights over the table (z = 0 in the base frame) and lies at least
+    ``p.separation_px`` from every placement already taken (none: its first). Also a note per group that changed."""
+    chosen, notes, taken = {}, {}, []
+    for g in sorted(placements, key=lambda g: -placements[g][0][2]):
+        chosen[g] = 0
+        for k, (uv, P, c, how) in enumerate(placements[g]):
+            if not (np.isfinite(uv).all() and np.isfinite(P).all()):
+                continue
+            h = float(se3.apply(T_base_cam, P[None, None])[0][0, 2])
+            if p.min_height_m <= h <= p.max_height_m and all(np.linalg.norm(uv - q) >= p.separation_px for q in taken):
+                chosen[g] = k
+                if k:
+                    uv0, P0, c0, how0 = placements[g][0]
+                    h0 = float(se3.apply(T_base_cam, np.nan_to_num(P0)[None, None])[0][0, 2])
+                    notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, {100 * h:.1f} cm over the table) "
+                                f"over the matcher's ({how0}, {c0:.2f}, {100 * h0:.1f} cm)")
+                break
+        taken.append(placements[g][chosen[g]][0])
+    return chosen, notes
+
+
 def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, labels_file: Path,
                           prompt: str | None, params=None, stretches=OBLIQUE_STRETCHES, lone_region_depth: bool = True,
                           T_base_cam: np.ndarray | None = None, store_path: Path | None = None,
-                          placement: PlacementParams | None = None) -> PhonePoints:
+                          placement: PlacementParams | None = None, lone_params: LoneParams | None = None) -> PhonePoints:
     """The task's expert labels carried onto the phone frame by the stages' correspondence backend, then
     unprojected with the phone's depth. The phone image is first scaled so that objects appear about as
     large as in the reference frame (ratio of focal lengths); a weakly matched group is matched again on the
@@ -185,7 +228,8 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     a point that labels its object alone is read with its object's matched outline (``point_depths``; chosen on
     the fruit's 100 dev scenes, docs/benchmarks.md 2026-12-22 (a)), any other where it is (``depth_at``). Given
     ``T_base_cam`` and a dataset store whose mean shapes it learns (``store_path``), a group whose kept
-    placement does not fit its object's shape takes a plausible alternative (``choose_placements``)."""
+    placement does not fit its object's shape takes a plausible alternative (``choose_placements``). Given
+    ``T_base_cam``, the objects that one point labels each are placed apart, at their heights (``place_lone``)."""
     import cv2
 
     from stages.correspondence import CorrespondenceParams, map_labels_stretched
@@ -201,7 +245,10 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     small = cv2.resize(rgb, (int(round(rgb.shape[1] * s)), int(round(rgb.shape[0] * s))), interpolation=cv2.INTER_AREA)
     placement = placement or PlacementParams()
     choose = placement.enabled and T_base_cam is not None and store_path is not None and Path(store_path).exists()
-    m = map_labels_stretched(labels, small, p, None, stretches, alternatives=choose)
+    lone_params = lone_params or LoneParams()
+    lone_groups = [g for g, names in labels.groups.items() if len(names) == 1]
+    apart = lone_params.enabled and T_base_cam is not None and len(lone_groups) > 0
+    m = map_labels_stretched(labels, small, p, None, stretches, alternatives=choose or apart)
     back = lambda a: (a + 0.5) / s - 0.5  # noqa: E731  small px -> phone px
     uv, region = back(m.uv), back(m.region_uv)
     src, dst = ordered_names(labels, prompt)
@@ -245,6 +292,23 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 rows = shapes[g].indices
                 pts[rows], uv[rows], conf[rows] = P, uvs[g][k], c
                 diag[g] = {"how": how, "confidence": c, "placement": notes[g], "shape_agreement": agreement[g]}
+    if apart:
+        row = {n: k for k, n in enumerate(src)}
+        rows = {g: row[labels.groups[g][0]] for g in lone_groups if labels.groups[g][0] in row}
+        placements = {}
+        for g, r in rows.items():
+            alts = m.alternatives.get(g, [])
+            u_alt = [back(h.uv[0]) for h in alts]
+            placements[g] = [(uv[r], pts[r], float(conf[r]), m.diag[g]["how"])] + [
+                (u, unproject(u[None], lone[[r]], back(h.outline)[None])[0], h.confidence, h.how)
+                for u, h in zip(u_alt, alts)]
+        chosen, notes = place_lone(placements, T_base_cam, lone_params)
+        for g, k in chosen.items():
+            if k > 0:
+                u, P, c, how = placements[g][k]
+                r = rows[g]
+                pts[r], uv[r], conf[r] = P, u, c
+                diag[g] = {"how": how, "confidence": c, "placement": notes[g]}
     return PhonePoints(pts, dst, uv, conf, diag)
 
 

@@ -26,8 +26,8 @@ from sim_eval.tasks import get_task
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import (CheckParams, PhonePoints, PixelFitParams, PlacementParams, check_points, complete_points,
-                         correspondence_points, fit_to_pixels, privileged_points, render_phone)
+from .perception import (CheckParams, LoneParams, PhonePoints, PixelFitParams, PlacementParams, check_points,
+                         complete_points, correspondence_points, fit_to_pixels, privileged_points, render_phone)
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
@@ -51,6 +51,7 @@ class EvalParams:
     check: CheckParams = field(default_factory=CheckParams)  # refuse points that cannot be right (perception failed)
     placement: PlacementParams = field(default_factory=PlacementParams)  # a placement that fits its shape (depth)
     pixel_fit: PixelFitParams = field(default_factory=PixelFitParams)  # each object's shape placed by its pixels
+    lone: LoneParams = field(default_factory=LoneParams)  # objects one point labels each: apart, at their heights
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -143,7 +144,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     elif p.points == "correspondence":
         pts = correspondence_points(rgb, depth, cam, labels_file, prompt, T_base_cam=T_base_cam,
                                     store_path=labels_file.parent / "dataset.zarr" if p.shapes else None,
-                                    placement=p.placement)
+                                    placement=p.placement, lone_params=p.lone)
     elif p.points == "mono_depth":
         from .perception import mono_depth_points
         from geometry.aruco import tag_corners

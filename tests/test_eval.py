@@ -639,3 +639,6 @@ def test_lone_objects_are_placed_apart_and_at_their_heights():
     assert chosen == {"lemon": 0, "lime": 1, "tangerine": 0, "cherry": 0}
     chosen, _ = place_lone(placements, T_base_cam, LoneParams(separation_px=0.5))
     assert chosen["lime"] == 0  # 1 px apart is apart at a 0.5 px separation
+    lost = {**placements, "kiwi": [(np.full(2, np.nan), np.full(3, np.nan), 0.9, "not found")]}
+    chosen, _ = place_lone(lost, T_base_cam, LoneParams())
+    assert chosen == {"kiwi": 0, "lemon": 0, "lime": 1, "tangerine": 0, "cherry": 0}  # a group not found takes no place

@@ -213,7 +213,8 @@ def place_lone(placements: dict[str, list[tuple[np.ndarray, np.ndarray, float, s
                     notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, {100 * h:.1f} cm over the table) "
                                 f"over the matcher's ({how0}, {c0:.2f}, {100 * h0:.1f} cm)")
                 break
-        taken.append(placements[g][chosen[g]][0])
+        if np.isfinite(placements[g][chosen[g]][0]).all():  # a group not found takes no place
+            taken.append(placements[g][chosen[g]][0])
     return chosen, notes
 
 

@@ -642,3 +642,39 @@ def test_lone_objects_are_placed_apart_and_at_their_heights():
     lost = {**placements, "kiwi": [(np.full(2, np.nan), np.full(3, np.nan), 0.9, "not found")]}
     chosen, _ = place_lone(lost, T_base_cam, LoneParams())
     assert chosen == {"kiwi": 0, "lemon": 0, "lime": 1, "tangerine": 0, "cherry": 0}  # a group not found takes no place
+
+
+def test_a_placement_one_face_over_is_turned_back_by_its_colours():
+    """``turn_about_vertical``: a ring of four differently coloured faces around a grey centre, 0.9 m from the
+    camera, its points placed turned 30 deg about the vertical (one face over). The colours at the true pixels are
+    the reference's: the turn back is found within a step (1 deg), and the colour distance falls. Placed right, or
+    with a margin no turn can meet, nothing turns."""
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import TurnParams, turn_about_vertical
+
+    cam = Camera("pinhole", 640, 480, (500.0, 500.0, 320.0, 240.0))
+    up_cam = np.array([0.0, -np.cos(0.6), np.sin(0.6)])  # the table's normal, the camera looking down onto it
+
+    def turned(P, deg):  # about the vertical through the centre, P[0]
+        return (P - P[0]) @ Rotation.from_rotvec(np.radians(deg) * up_cam).as_matrix().T + P[0]
+
+    e1 = np.cross(up_cam, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up_cam, e1)
+    ring = [0.1 * (np.cos(a) * e1 + np.sin(a) * e2) for a in np.radians([30, -30, 150, 210])]
+    true = np.vstack([np.zeros(3), ring]) + [0.0, 0.05, 0.9]
+    colours_rgb = [(90, 90, 90), (220, 40, 40), (40, 200, 60), (50, 60, 220), (230, 200, 40)]
+    rgb = np.clip(np.random.default_rng(0).normal(128, 6, (480, 640, 3)), 0, 255).astype(np.uint8)
+    for (u, v), c in zip(cam.project(true)[0], colours_rgb):
+        cv2.circle(rgb, (int(round(u)), int(round(v))), 6, c, -1)
+    colours = np.array([np.array(c, float) / sum(c) for c in colours_rgb])
+
+    off = turned(true, 30.0)
+    deg, d0, d1 = turn_about_vertical(off, colours, rgb, cam, up_cam, TurnParams(enabled=True))
+    assert abs(deg + 30.0) <= 1.0 and d1 < 0.5 * d0
+    assert np.abs(turned(off, deg) - true).max() < 0.1 * np.radians(1.0) + 1e-9
+    assert turn_about_vertical(true, colours, rgb, cam, up_cam, TurnParams(enabled=True))[0] == 0.0
+    assert turn_about_vertical(off, colours, rgb, cam, up_cam, TurnParams(enabled=True, margin=0.0))[0] == 0.0

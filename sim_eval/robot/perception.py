@@ -458,6 +458,120 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
 
 
 @dataclass(frozen=True)
+class TurnParams:
+    """An upright object's placement turned about the vertical where its colours say so (``turn_by_colour``).
+    The points of an object with repeating faces (the fruit's bowl: 12 walls, one every 30 deg) can be matched
+    one face over: every point fits its pixels and its depth, and only the faces' colours tell. Each labelled
+    point's colour in the reference views (chromaticity, brightness-invariant; the mean over the views that
+    label it) is compared with the phone's at the placed point's pixel, in (2 ``patch_px`` + 1)^2 px patches.
+    The placement turned about the vertical through its point nearest its points' centroid (the one that does not
+    move is not scored), every ``step_deg`` within +-``range_deg``, replaces it where the points' mean colour
+    distance falls below ``margin`` times the placement's own. Off by default; chosen on the fruit's `dev` scenes
+    (its ``task.toml``)."""
+
+    enabled: bool = False
+    range_deg: float = 45.0
+    step_deg: float = 1.0
+    margin: float = 0.5
+    patch_px: int = 2
+
+
+def chromaticity(img: np.ndarray, uv: np.ndarray, half: int) -> np.ndarray:
+    """The mean chromaticity (3,) (r, g, b over their sum) of the (2 half + 1)^2 px patch of ``img`` (H, W, 3)
+    around pixel ``uv`` (2,); NaN where the pixel lies outside the image."""
+    x, y = int(round(float(uv[0]))), int(round(float(uv[1])))
+    if not (np.isfinite(uv).all() and 0 <= x < img.shape[1] and 0 <= y < img.shape[0]):
+        return np.full(3, np.nan)
+    patch = img[max(0, y - half):y + half + 1, max(0, x - half):x + half + 1].reshape(-1, 3).astype(float)
+    return (patch / (patch.sum(1, keepdims=True) + 1e-6)).mean(0)
+
+
+@lru_cache(maxsize=4)
+def reference_chromaticity(labels_file: str, half: int) -> dict[str, np.ndarray]:
+    """Per label name, its chromaticity (3,) in the reference views that label it (``chromaticity``; the mean)."""
+    from stages.labels import Labels
+
+    labels = Labels.load(Path(labels_file))
+    out = {}
+    for n in labels.point_names:
+        c = [chromaticity(v.image, np.asarray(v.points[n], float), half) for v in labels.all_views() if n in v.points]
+        out[n] = np.nanmean(c, 0) if c else np.full(3, np.nan)
+    return out
+
+
+def turn_about_vertical(P: np.ndarray, colours: np.ndarray, rgb: np.ndarray, camera: Camera, up_cam: np.ndarray,
+                        p: TurnParams) -> tuple[float, float, float]:
+    """The turn (deg) about the vertical ``up_cam`` (3,) unit, phone frame, through the point of ``P`` (n, 3) nearest
+    their centroid, that brings the chromaticity of ``rgb`` (H, W, 3) at the other points' pixels nearest their
+    reference ``colours`` (n, 3) (L1, the mean over the points in view), every ``p.step_deg`` within
+    +-``p.range_deg`` (the middle of the run of turns within a tenth of the best's gain of it); 0 unless the best
+    brings the distance below ``p.margin`` times the unturned one. Also the distances unturned and at the turn kept
+    (NaN: no point in view)."""
+    from scipy.spatial.transform import Rotation
+
+    pivot = int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))
+    moving = [k for k in range(len(P)) if k != pivot]
+
+    def turned(deg: float) -> np.ndarray:
+        R = Rotation.from_rotvec(np.radians(deg) * np.asarray(up_cam, float)).as_matrix()
+        return (P - P[pivot]) @ R.T + P[pivot]
+
+    def distance(Q: np.ndarray) -> float:
+        uv, vis = camera.project(Q[moving])
+        d = np.array([np.abs(chromaticity(rgb, u, p.patch_px) - colours[k]).sum() if v else np.nan
+                      for u, v, k in zip(uv, vis, moving)])
+        return float(np.nanmean(d)) if np.isfinite(d).any() else float("nan")
+
+    d0 = distance(P)
+    if not np.isfinite(d0):
+        return 0.0, d0, d0
+    angles = np.arange(-p.range_deg, p.range_deg + 0.5 * p.step_deg, p.step_deg)
+    d = np.array([distance(turned(a)) for a in angles])
+    k = int(np.nanargmin(d))
+    if not d[k] < p.margin * d0:
+        return 0.0, d0, d0
+    # a patch inside a face scores alike wherever it lies there: the middle of the run of near-best turns
+    near = d <= d[k] + 0.1 * (d0 - d[k])
+    lo, hi = k, k
+    while lo > 0 and near[lo - 1]:
+        lo -= 1
+    while hi < len(d) - 1 and near[hi + 1]:
+        hi += 1
+    mid = (lo + hi) // 2
+    return float(angles[mid]), d0, float(d[mid])
+
+
+def turn_by_colour(pts: PhonePoints, rgb: np.ndarray, camera: Camera, labels_file: Path, prompt: str | None,
+                   store_path: Path, T_base_cam: np.ndarray, p: TurnParams) -> PhonePoints:
+    """``pts`` with each upright object's points (``store_up_axes``) turned about the vertical (the table's normal,
+    ``T_base_cam``) where their colours in ``rgb`` (H, W, 3) say so (``turn_about_vertical``, against the reference
+    views' colours, ``reference_chromaticity``); ``groups["turn"]`` keeps, per object, the angle kept (deg) and the
+    colour distances before and after."""
+    from scipy.spatial.transform import Rotation
+
+    from stages.labels import Labels, ordered_names
+
+    if not p.enabled or not Path(store_path).exists():
+        return pts
+    src, _ = ordered_names(Labels.load(Path(labels_file)), prompt)
+    ref = reference_chromaticity(str(labels_file), p.patch_px)
+    ups = store_up_axes(str(store_path), tuple(pts.names), PixelFitParams().max_up_spread_deg)
+    up = np.asarray(T_base_cam, float)[2, :3]  # the base's z, phone frame
+    out, notes = pts.points_cam.copy(), {}
+    for obj, sh in store_shapes(str(store_path), tuple(pts.names)).items():
+        P = pts.points_cam[sh.indices]
+        if obj not in ups or len(P) < 3 or not np.isfinite(P).all():
+            continue
+        deg, d0, d1 = turn_about_vertical(P, np.array([ref[src[i]] for i in sh.indices]), rgb, camera, up, p)
+        notes[obj] = {"deg": deg, "colour_before": d0, "colour_after": d1}
+        if deg:
+            pivot = int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))
+            R = Rotation.from_rotvec(np.radians(deg) * up).as_matrix()
+            out[sh.indices] = (P - P[pivot]) @ R.T + P[pivot]
+    return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "turn": notes})
+
+
+@dataclass(frozen=True)
 class CheckParams:
     """What the robot knows besides the image, used to refuse object points that cannot be right (the
     episode then records "perception failed" and the arm does not move): every point placed (a group not

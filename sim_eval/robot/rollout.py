@@ -26,8 +26,9 @@ from sim_eval.tasks import get_task
 
 from .actors import Observation
 from .control import ControlParams, Controller, rest_fingertips, tcp_from_action
-from .perception import (CheckParams, LoneParams, PhonePoints, PixelFitParams, PlacementParams, check_points,
-                         complete_points, correspondence_points, fit_to_pixels, privileged_points, render_phone)
+from .perception import (CheckParams, LoneParams, PhonePoints, PixelFitParams, PlacementParams, TurnParams,
+                         check_points, complete_points, correspondence_points, fit_to_pixels, privileged_points,
+                         render_phone, turn_by_colour)
 from .phone import calibrate
 from .scene import TAG_SIZE_M, RobotScene, SceneConfig, tag_poses_base
 
@@ -52,6 +53,7 @@ class EvalParams:
     placement: PlacementParams = field(default_factory=PlacementParams)  # a placement that fits its shape (depth)
     pixel_fit: PixelFitParams = field(default_factory=PixelFitParams)  # each object's shape placed by its pixels
     lone: LoneParams = field(default_factory=LoneParams)  # objects one point labels each: apart, at their heights
+    turn: TurnParams = field(default_factory=TurnParams)  # an upright object turned about the vertical by its colours
     video_episodes: int = 3  # the first N episodes get an mp4
     video_width: int = 320
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -159,6 +161,9 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         if p.points == "correspondence":  # fit_to_pixels returns pts as they are where it is off
             pts = fit_to_pixels(pts, cam, labels_file.parent / "dataset.zarr", p.pixel_fit, T_base_cam)
         pts = complete_points(pts, labels_file.parent / "dataset.zarr")
+        if p.points == "correspondence":
+            pts = turn_by_colour(pts, rgb, cam, labels_file, prompt, labels_file.parent / "dataset.zarr", T_base_cam,
+                                 p.turn)
     if p.check.enabled and p.points != "privileged":
         pts.groups["perception_failed"] = check_points(pts, T_base_cam, 0.0, p.check)
     return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam, scene.T_world_tcp())

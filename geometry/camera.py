@@ -19,11 +19,11 @@ _COLMAP_CACHE: dict = {}
 PINHOLE = "pinhole"
 
 
-
 def scale_pixels(uv: np.ndarray, s) -> np.ndarray:
     """Pixels ``uv`` (..., 2) of an image resized by ``s`` (a factor, or (sx, sy)) in the resized image's pixels
     (pixel centres at integers, as ``Camera.scaled``)."""
     return (np.asarray(uv, float) + 0.5) * s - 0.5
+
 
 @dataclass(frozen=True)
 class Camera:

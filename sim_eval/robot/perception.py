@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from geometry import se3
-from geometry.camera import Camera
+from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
 
 
@@ -209,9 +209,10 @@ def place_lone(placements: dict[str, list[tuple[np.ndarray, np.ndarray, float, s
                 chosen[g] = k
                 if k:
                     uv0, P0, c0, how0 = placements[g][0]
-                    h0 = float(se3.apply(T_base_cam, np.nan_to_num(P0)[None, None])[0][0, 2])
+                    h0 = (f"{100 * float(se3.apply(T_base_cam, P0[None, None])[0][0, 2]):.1f} cm"
+                          if np.isfinite(P0).all() else "no depth")
                     notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, {100 * h:.1f} cm over the table) "
-                                f"over the matcher's ({how0}, {c0:.2f}, {100 * h0:.1f} cm)")
+                                f"over the matcher's ({how0}, {c0:.2f}, {h0})")
                 break
         if np.isfinite(placements[g][chosen[g]][0]).all():  # a group not found takes no place
             taken.append(placements[g][chosen[g]][0])
@@ -250,7 +251,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
     lone_groups = [g for g, names in labels.groups.items() if len(names) == 1]
     apart = lone_params.enabled and T_base_cam is not None and len(lone_groups) > 0
     m = map_labels_stretched(labels, small, p, None, stretches, alternatives=choose or apart)
-    back = lambda a: (a + 0.5) / s - 0.5  # noqa: E731  small px -> phone px
+    back = lambda a: scale_pixels(a, 1.0 / s)  # noqa: E731  small px -> phone px
     uv, region = back(m.uv), back(m.region_uv)
     src, dst = ordered_names(labels, prompt)
     idx = [labels.point_names.index(n) for n in src]
@@ -466,8 +467,8 @@ class TurnParams:
     label it) is compared with the phone's at the placed point's pixel, in (2 ``patch_px`` + 1)^2 px patches.
     The placement turned about the vertical through its point nearest its points' centroid (the one that does not
     move is not scored), every ``step_deg`` within +-``range_deg``, replaces it where the points' mean colour
-    distance falls below ``margin`` times the placement's own. Off by default; chosen on the fruit's `dev` scenes
-    (its ``task.toml``)."""
+    distance falls below ``margin`` times the placement's own. Off by default: tried on the fruit's `dev` scenes, it
+    gained 1 of 50 held-out scenes and lost a policy episode (docs/benchmarks.md 2026-12-24 (d))."""
 
     enabled: bool = False
     range_deg: float = 45.0
@@ -499,6 +500,15 @@ def reference_chromaticity(labels_file: str, half: int) -> dict[str, np.ndarray]
     return out
 
 
+def turned_about_vertical(P: np.ndarray, deg: float, up_cam: np.ndarray) -> np.ndarray:
+    """``P`` (n, 3), phone frame, turned ``deg`` about the vertical ``up_cam`` (3,) unit through its point nearest
+    its centroid (an object turns about its middle)."""
+    from scipy.spatial.transform import Rotation
+
+    pivot = P[int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))]
+    return (P - pivot) @ Rotation.from_rotvec(np.radians(deg) * np.asarray(up_cam, float)).as_matrix().T + pivot
+
+
 def turn_about_vertical(P: np.ndarray, colours: np.ndarray, rgb: np.ndarray, camera: Camera, up_cam: np.ndarray,
                         p: TurnParams) -> tuple[float, float, float]:
     """The turn (deg) about the vertical ``up_cam`` (3,) unit, phone frame, through the point of ``P`` (n, 3) nearest
@@ -507,14 +517,8 @@ def turn_about_vertical(P: np.ndarray, colours: np.ndarray, rgb: np.ndarray, cam
     +-``p.range_deg`` (the middle of the run of turns within a tenth of the best's gain of it); 0 unless the best
     brings the distance below ``p.margin`` times the unturned one. Also the distances unturned and at the turn kept
     (NaN: no point in view)."""
-    from scipy.spatial.transform import Rotation
-
     pivot = int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))
     moving = [k for k in range(len(P)) if k != pivot]
-
-    def turned(deg: float) -> np.ndarray:
-        R = Rotation.from_rotvec(np.radians(deg) * np.asarray(up_cam, float)).as_matrix()
-        return (P - P[pivot]) @ R.T + P[pivot]
 
     def distance(Q: np.ndarray) -> float:
         uv, vis = camera.project(Q[moving])
@@ -526,7 +530,7 @@ def turn_about_vertical(P: np.ndarray, colours: np.ndarray, rgb: np.ndarray, cam
     if not np.isfinite(d0):
         return 0.0, d0, d0
     angles = np.arange(-p.range_deg, p.range_deg + 0.5 * p.step_deg, p.step_deg)
-    d = np.array([distance(turned(a)) for a in angles])
+    d = np.array([distance(turned_about_vertical(P, a, up_cam)) for a in angles])
     k = int(np.nanargmin(d))
     if not d[k] < p.margin * d0:
         return 0.0, d0, d0
@@ -547,8 +551,6 @@ def turn_by_colour(pts: PhonePoints, rgb: np.ndarray, camera: Camera, labels_fil
     ``T_base_cam``) where their colours in ``rgb`` (H, W, 3) say so (``turn_about_vertical``, against the reference
     views' colours, ``reference_chromaticity``); ``groups["turn"]`` keeps, per object, the angle kept (deg) and the
     colour distances before and after."""
-    from scipy.spatial.transform import Rotation
-
     from stages.labels import Labels, ordered_names
 
     if not p.enabled or not Path(store_path).exists():
@@ -565,9 +567,7 @@ def turn_by_colour(pts: PhonePoints, rgb: np.ndarray, camera: Camera, labels_fil
         deg, d0, d1 = turn_about_vertical(P, np.array([ref[src[i]] for i in sh.indices]), rgb, camera, up, p)
         notes[obj] = {"deg": deg, "colour_before": d0, "colour_after": d1}
         if deg:
-            pivot = int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))
-            R = Rotation.from_rotvec(np.radians(deg) * up).as_matrix()
-            out[sh.indices] = (P - P[pivot]) @ R.T + P[pivot]
+            out[sh.indices] = turned_about_vertical(P, deg, up)
     return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "turn": notes})
 
 

@@ -25,7 +25,7 @@ OFF_M = 0.05  # a scene with a point this far off is counted
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", default="fruit")
+    ap.add_argument("--task", required=True)
     ap.add_argument("--split", default="dev")
     ap.add_argument("--start", type=int, default=0)
     ap.add_argument("--end", type=int, default=150)

@@ -17,8 +17,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
-    from policies.train_cli import task_configs
-    from policies.trainer import train
+    from policies.train_cli import train_task
     from sim_eval.robot.evaluate import ActorSpec
     from sim_eval.robot.actors import OracleActor
     from sim_eval.robot.rollout import EvalParams, run_episode
@@ -27,11 +26,10 @@ def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
     labels = REPO / "datasets" / task / "labels.json"
     p = EvalParams(video_episodes=0)
     res: dict = {"task": task, "episodes": episodes}
-    pcfg, tcfg = task_configs(REPO, task, [])  # the policy `egozero train --task` makes
     store = REPO / "datasets" / task / "dataset.zarr"
     actors = {"oracle": lambda s: OracleActor(s, p.control.control_hz)}
     if store.exists():
-        run_dir = train(store, REPO / "runs" / task, pcfg, tcfg, progress=False)  # reused when trained
+        run_dir = train_task(REPO, task, [], store=store, progress=False)  # the policy `egozero train --task` makes
         fac = ActorSpec("policy", str(run_dir)).make(task)
         actors["policy"] = lambda s: fac(s, p)
     for name, make in actors.items():

@@ -30,9 +30,8 @@ VARIANTS = {"release head + camera frame": ["policy.head=mlp", "policy.orient=ca
 def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> dict:
     from policies.closed_loop import grasp_errors
     from policies.data import load_store, split_by_source
-    from policies.inference import Policy
-    from policies.train_cli import task_configs
-    from policies.trainer import train
+    from policies.inference import load_policy
+    from policies.train_cli import train_task
     from sim_eval.robot.evaluate import ActorSpec, evaluate, task_params
 
     from sim_eval.tasks import task_names
@@ -45,11 +44,10 @@ def run(out: Path, tasks: tuple[str, ...] | None = None, episodes: int = 15) -> 
             continue
         episodes_all = load_store(store).episodes
         for name, sets in VARIANTS.items():
-            pcfg, tcfg = task_configs(REPO, task, sets)
-            run_dir = train(store, REPO / "runs" / task, pcfg, tcfg, progress=False)
+            run_dir = train_task(REPO, task, sets, store=store, progress=False)
             cfg = json.loads((run_dir / "config.json").read_text())
             _, val = split_by_source(episodes_all, cfg["train"]["val_fraction"], cfg["train"]["seed"])
-            cl = grasp_errors(Policy.load(run_dir), val)
+            cl = grasp_errors(load_policy(run_dir), val)
             r = evaluate(task, ActorSpec("policy", str(run_dir)), task_params(REPO, task, [f"eval.episodes={episodes}"]),
                          REPO, progress=False)
             res.setdefault(task, {})[name] = {"successes": r["successes"], "episodes": r["episodes"],

@@ -48,6 +48,48 @@ class Policy:
         return self.model(p, h)[0].numpy().astype(np.float64)
 
 
+class EnsemblePolicy:
+    """The mean chunk of several policies trained alike on one store from different seeds (a deep ensemble;
+    not in the paper). Seeds alone moved the fruit's `test` success 14-22/30 (docs/benchmarks.md 2026-12-24 (d)):
+    one member's grasp point scatters 1-3 cm about the object from seed to seed, the mean less. Each member's
+    chunk enters axially (``TemporalAggregator``): a step whose thumb -> index points against the first
+    member's enters with thumb and index swapped; the gripper value is the plain mean."""
+
+    def __init__(self, members: list[Policy]):
+        if not members:
+            raise ValueError("an ensemble needs at least one member policy")
+        c0 = members[0].cfg
+        for m in members[1:]:
+            for f in ("points", "history", "chunk", "orient"):
+                if getattr(m.cfg, f) != getattr(c0, f):
+                    raise ValueError(f"ensemble members differ in {f}: {getattr(c0, f)} and {getattr(m.cfg, f)}")
+        self.members, self.cfg = members, c0
+
+    def act(self, object_points: np.ndarray, history: np.ndarray) -> np.ndarray:
+        """object_points (N, 3), history (h, 7), oldest first -> the members' mean chunk (l, 7)."""
+        chunks = [m.act(object_points, history) for m in self.members]
+        ref = chunks[0][:, 3:6] - chunks[0][:, 0:3]
+        out = np.zeros_like(chunks[0])
+        for c in chunks:
+            flip = ((c[:, 3:6] - c[:, 0:3]) * ref).sum(1) < 0
+            c = c.copy()
+            c[flip] = c[flip][:, SWAP_TIPS]
+            out += c
+        return out / len(chunks)
+
+
+def load_policy(run_dir: Path) -> Policy | EnsemblePolicy:
+    """The policy of a run folder of ``egozero train``: one model, or, where its config.json lists
+    ``members`` (run folders beside it), their ensemble."""
+    import json
+
+    run_dir = Path(run_dir)
+    cfg = json.loads((run_dir / "config.json").read_text())
+    if "members" in cfg:
+        return EnsemblePolicy([Policy.load(run_dir.parent / m) for m in cfg["members"]])
+    return Policy.load(run_dir)
+
+
 class TemporalAggregator:
     """Overlapping chunks -> one action per step."""
 

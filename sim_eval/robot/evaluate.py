@@ -60,10 +60,10 @@ class ActorSpec:
         if self.kind == "policy":
             import torch
 
-            from policies.inference import Policy
+            from policies.inference import load_policy
 
             torch.set_num_threads(1)
-            policy = Policy.load(Path(self.run_dir))
+            policy = load_policy(Path(self.run_dir))
             return _with_steps(lambda scene, p, n: PolicyActor(policy, task, p.control, n), Path(self.run_dir))
         if self.kind == "affordance":
             import torch
@@ -341,15 +341,12 @@ def task_params(root: Path, task: str, sets: list[str]) -> EvalParams:
 def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: list[str], progress: bool) -> Path:
     if checkpoint:
         run = Path(checkpoint)
-        if not (run / "weights.pt").exists():
+        if not (run / "weights.pt").exists() and not (run / "DONE").exists():
             raise FileNotFoundError(f"checkpoint {run}: no weights.pt (a run folder of `egozero train`)")
         return run
-    from policies.train_cli import task_configs
-    from policies.trainer import train
+    from policies.train_cli import train_task
 
-    pcfg, tcfg = task_configs(root, task, train_sets)  # as `egozero train --task` does
-    store = Path(tcfg.store) if tcfg.store else root / "datasets" / task / "dataset.zarr"
-    return train(store, root / "runs" / task, pcfg, tcfg, progress=progress)
+    return train_task(root, task, train_sets, progress=progress)  # as `egozero train --task` does
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

@@ -69,11 +69,9 @@ def actor_for(row: Row, root: Path, task: str, progress: bool) -> ActorSpec:
         from policies.affordance import train_affordance
 
         return ActorSpec("affordance", str(train_affordance(store, runs)))
-    from policies.train_cli import task_configs
-    from policies.trainer import train
+    from policies.train_cli import train_task
 
-    pcfg, tcfg = task_configs(root, task, row.train_sets)
-    return ActorSpec("policy", str(train(store, runs, pcfg, tcfg, progress=progress)))
+    return ActorSpec("policy", str(train_task(root, task, row.train_sets, store=store, progress=progress)))
 
 
 def run_table(root: Path, tasks: list[str], rows: list[Row], base_sets: list[str], episodes: int | None,

@@ -13,7 +13,10 @@ point, ``reference``:
 
 Over demonstrations, threshold_n = median_n + ``k`` * MAD_n (normal-scaled, x1.4826). A
 demonstration is dropped when ``min_points`` or more of its points exceed their threshold (the release:
-k = 1, 2 points). Every rejection is listed with its reason.
+k = 1, 2 points). Not in the paper: a point named in ``decisive`` drops the demonstration alone when it exceeds
+its threshold. The grasped object's point is the one to name: its distance to the grasp is short and tight,
+and an object labelled by that one point (a fruit's top) never makes 2 points. Every rejection is listed with
+its reason.
 
 The rule needs a sample: below ``min_demonstrations`` the median and MAD of so few distances say little (the
 MAD's standard error is about 0.8 / sqrt(D) of itself; with 3 demonstrations and k = 1 a good one goes out by
@@ -42,6 +45,7 @@ class MadParams:
     # not in the paper (its datasets hold 100+ demonstrations): below this the rule keeps every demonstration
     min_demonstrations: int = 10
     reference: str = "first_grasp"  # or "closest_fingertip" (the paper's text); see the module docstring
+    decisive: tuple[str, ...] = ()  # point names any one of which beyond its threshold drops a demonstration
 
     def __post_init__(self) -> None:
         if self.reference not in REFERENCES:
@@ -62,13 +66,18 @@ def hand_distances(object_points: np.ndarray, actions: np.ndarray, first_grasp: 
     return np.linalg.norm(object_points[:, None] - tips[None], axis=2).min(1)
 
 
-def mad_reject(dist: np.ndarray, k: float, min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """dist (D, N) -> (rejected (D,), exceed (D, N), threshold (N,), mad (N,))."""
+def mad_reject(dist: np.ndarray, k: float, min_points: int, decisive: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """dist (D, N) -> (rejected (D,), exceed (D, N), threshold (N,), mad (N,)). ``decisive`` (N,) bool: the
+    points that reject a demonstration alone."""
     med = np.median(dist, 0)
     mad = MAD_TO_SIGMA * np.median(np.abs(dist - med), 0)
     thr = med + k * mad
     exceed = dist > thr
-    return exceed.sum(1) >= min_points, exceed, thr, mad
+    rejected = exceed.sum(1) >= min_points
+    if decisive is not None:
+        rejected |= (exceed & decisive[None]).any(1)
+    return rejected, exceed, thr, mad
 
 
 @stage("outliers", upstream=("episode",), params=MadParams, fan_in=True)
@@ -80,8 +89,12 @@ def outliers(inputs, params: MadParams) -> dict[str, Output]:
                                     inputs[e]["episode"].attrs["first_grasp"], params.reference)
                      for e in eids]).reshape(len(eids), len(names))
     skipped = None
+    unknown = [n for n in params.decisive if n not in names]
+    if unknown and eids:
+        raise ValueError(f"outliers.decisive names {unknown}, not among the episodes' points {names}")
+    decisive = np.array([n in params.decisive for n in names], bool)
     if params.enabled and len(eids) >= max(params.min_demonstrations, 3):
-        rejected, exceed, thr, mad = mad_reject(dist, params.k, params.min_points)
+        rejected, exceed, thr, mad = mad_reject(dist, params.k, params.min_points, decisive)
     else:
         if params.enabled:
             skipped = (f"MAD rule not applied: {len(eids)} demonstrations < outliers.min_demonstrations = "
@@ -93,7 +106,9 @@ def outliers(inputs, params: MadParams) -> dict[str, Output]:
         why = None
         if rejected[i]:
             pts = [f"{names[n]} {100 * dist[i, n]:.1f} cm > {100 * thr[n]:.1f} cm" for n in np.nonzero(exceed[i])[0]]
-            why = f"MAD rule: {int(exceed[i].sum())} points beyond median + {params.k} MAD ({'; '.join(pts)})"
+            alone = "" if exceed[i].sum() >= params.min_points else ", a decisive point"
+            why = (f"MAD rule: {int(exceed[i].sum())} points beyond median + {params.k} MAD{alone} "
+                   f"({'; '.join(pts)})")
             reasons[e] = why
         out[e] = Output(arrays={"distance": dist[i], "exceed": exceed[i]}, drop=why)
     attrs = {"rejected": reasons, "episodes": len(eids), "point_names": names}

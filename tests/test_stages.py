@@ -224,6 +224,24 @@ def test_mad_rule_rejects_the_planted_demonstration():
     assert exceed[7, :3].all()
 
 
+def test_a_decisive_point_rejects_alone_and_an_unknown_name_is_an_error():
+    """The grasped object's one point far from the grasp (a fruit's top triangulated 7 cm deep) drops its
+    demonstration alone once named ``decisive``; the other points keep needing two."""
+    from stages.outliers import MadParams, outliers
+
+    rng = np.random.default_rng(4)
+    dist = 0.02 + rng.normal(0, 0.002, (30, 4))
+    dist[5, 0] += 0.05  # the grasped point only
+    dist[6, 2] += 0.05  # another point only
+    rejected, _, _, _ = mad_reject(dist, k=3.0, min_points=2, decisive=np.array([True, False, False, False]))
+    assert rejected[5] and not rejected[6] and rejected.sum() == 1
+    assert not mad_reject(dist, k=3.0, min_points=2)[0][5]  # without it: kept
+    out = outliers.fn(_episode_inputs(dist), MadParams(k=3.0, decisive=("p0",)))
+    assert "a decisive point" in out["ep0005"].drop and out["ep0006"].drop is None
+    with pytest.raises(ValueError, match="decisive names"):
+        outliers.fn(_episode_inputs(dist), MadParams(k=3.0, decisive=("target/top",)))
+
+
 class _Entry(dict):
     """A cache entry as a stage sees it: arrays by name, and attrs."""
 

@@ -27,7 +27,7 @@ def run(out: Path, task: str = DEFAULT_TASK, episodes: int = 3) -> dict:
     p = EvalParams(video_episodes=0)
     res: dict = {"task": task, "episodes": episodes}
     store = REPO / "datasets" / task / "dataset.zarr"
-    actors = {"oracle": lambda s: OracleActor(s, p.control.control_hz)}
+    actors = {"oracle": lambda s: OracleActor(s, p.control)}
     if store.exists():
         run_dir = train_task(REPO, task, [], store=store, progress=False)  # the policy `egozero train --task` makes
         fac = ActorSpec("policy", str(run_dir)).make(task)

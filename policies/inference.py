@@ -50,8 +50,8 @@ class Policy:
 
 class EnsemblePolicy:
     """The mean chunk of several policies trained alike on one store from different seeds (a deep ensemble;
-    not in the paper). Seeds alone moved the fruit's `test` success 14-22/30 (docs/benchmarks.md 2026-12-24 (d)):
-    one member's grasp point scatters 1-3 cm about the object from seed to seed, the mean less. Each member's
+    not in the paper). Seeds alone moved the fruit's `test` success 14-22/30 and its 100 `dev` scenes 63-81
+    (docs/benchmarks.md 2026-12-24 (e)); the three seeds' ensemble scored 79. Each member's
     chunk enters axially (``TemporalAggregator``): a step whose thumb -> index points against the first
     member's enters with thumb and index swapped; the gripper value is the plain mean."""
 

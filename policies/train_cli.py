@@ -26,29 +26,31 @@ def ensemble_config(sets: list[str]):
     return apply_fields(EnsembleConfig(), split_sets(_split(sets)[0], ("ensemble",)).get("ensemble", {}), "ensemble")
 
 
+def _task_sets(root: Path, task: str, sets: list[str]) -> list[str]:
+    from pipeline.tasks import task_train_sets
+
+    return task_train_sets(root, task) + list(sets)
+
+
 def task_configs(root: Path, task: str, sets: list[str]):
     """(PolicyConfig, TrainConfig) of ``task`` under project ``root``: its [train] defaults, then ``sets``
     (``ensemble.*`` left out: ``train_task`` reads them)."""
-    from pipeline.tasks import task_train_sets
-
     from .trainer import parse_sets
 
-    return parse_sets(_split(task_train_sets(root, task) + list(sets))[1])
+    return parse_sets(_split(_task_sets(root, task, sets))[1])
 
 
 def train_task(root: Path, task: str, sets: list[str], store: Path | None = None, progress: bool = True) -> Path:
     """Train (or reuse) ``task``'s policy as ``egozero train --task`` does -> its run folder (an ensemble's
     where ``ensemble.members`` > 1). ``store``: default ``train.store`` or datasets/<task>/dataset.zarr."""
-    from pipeline.tasks import task_train_sets
-
     from .ensemble import train_ensemble
+    from .trainer import parse_sets
 
-    all_sets = task_train_sets(root, task) + list(sets)
-    pcfg, tcfg = task_configs(root, task, sets)
+    ens, rest = _split(_task_sets(root, task, sets))
+    pcfg, tcfg = parse_sets(rest)
     if store is None:
         store = Path(tcfg.store) if tcfg.store else Path(root) / "datasets" / task / "dataset.zarr"
-    return train_ensemble(Path(store), Path(root) / "runs" / task, pcfg, tcfg, ensemble_config(_split(all_sets)[0]),
-                          progress=progress)
+    return train_ensemble(Path(store), Path(root) / "runs" / task, pcfg, tcfg, ensemble_config(ens), progress=progress)
 
 
 def cmd_train(args) -> int:

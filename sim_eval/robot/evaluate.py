@@ -342,7 +342,8 @@ def resolve_policy(root: Path, task: str, checkpoint: str | None, train_sets: li
     if checkpoint:
         run = Path(checkpoint)
         if not (run / "weights.pt").exists() and not (run / "DONE").exists():
-            raise FileNotFoundError(f"checkpoint {run}: no weights.pt (a run folder of `egozero train`)")
+            raise FileNotFoundError(f"checkpoint {run}: no weights.pt and no DONE (a finished run folder of "
+                                    f"`egozero train`, one policy's or an ensemble's)")
         return run
     from policies.train_cli import train_task
 

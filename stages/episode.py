@@ -3,6 +3,7 @@
 The hand's tips corrected by MPS's constant placement error (``mps_prior``); trimmed to the demonstration (first to last frame with a valid hand; invalid frames inside are left out),
 stationary points removed (an action point closer than ``stationary_m`` to the last kept one, by the
 thumb-index midpoint, with an unchanged gripper), optionally subsampled (``subsample`` = 2 for long tasks).
+The object points are the ``shapes`` stage's, those a task names in ``pinch.points`` placed by the pinch.
 
 Outputs: actions (T, 7) float32 first camera frame · object_points (N, 3) float32 · frame_index (T,) episode
 frame of each action. Attributes: point_names, first_grasp (index into actions), kept / frames.
@@ -51,9 +52,9 @@ def corrected_tips(actions: np.ndarray, T_world_cam: np.ndarray, correction_cam:
     return out
 
 
-@stage("episode", upstream=("ingest", "actions", "shapes", "mps_prior"), params=EpisodeParams)
+@stage("episode", upstream=("ingest", "actions", "pinch", "mps_prior"), params=EpisodeParams)
 def episode(inputs, params: EpisodeParams) -> Output:
-    act, tri = inputs["actions"], inputs["shapes"]
+    act, tri = inputs["actions"], inputs["pinch"]  # the shapes stage's points, the pinched ones placed by the pinch
     actions, valid = act["actions"], act["valid"].astype(bool)
     actions = corrected_tips(actions, inputs["ingest"]["T_world_cam"], inputs["mps_prior"]["correction_cam_m"])
     keep = select_frames(actions, valid, params)

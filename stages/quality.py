@@ -38,7 +38,8 @@ def _med(x) -> float | None:
     return float(np.median(x)) if len(x) else None
 
 
-@stage("quality", upstream=("ingest", "correspondence", "tracking", "triangulate", "shapes", "episode", "augment"),
+@stage("quality", upstream=("ingest", "correspondence", "tracking", "triangulate", "shapes", "pinch", "episode",
+                            "augment"),
        params=QualityParams)
 def quality(inputs, params: QualityParams) -> Output:
     ing, co, tr, tri, ep = (inputs[k] for k in ("ingest", "correspondence", "tracking", "triangulate", "episode"))
@@ -66,7 +67,7 @@ def quality(inputs, params: QualityParams) -> Output:
         uv_true, _ = camera.project(kp_cams)
         tr_err = np.linalg.norm(tr["uv"] - np.swapaxes(uv_true, 0, 1), axis=-1)  # (N, F)
         tr_err = np.where(tr["visible"], tr_err, np.nan)
-        tri_err = np.linalg.norm(sh["object_points"] - kp_cam0, axis=1)  # the points the store holds
+        tri_err = np.linalg.norm(sh["object_points"] - kp_cam0, axis=1)  # as triangulated and shape-completed
         fi = ep["frame_index"]
         hand = se3.apply(se3.inv(T_wc_true[0]), gt["hand_kp_world"][j[fi]])  # (T', 21, 3) true cam0
         a = ep["actions"].astype(float)
@@ -79,7 +80,11 @@ def quality(inputs, params: QualityParams) -> Output:
             "thumb_error_cm": _med(100 * thumb_err), "index_error_cm": _med(100 * index_err),
             "success": bool(demo.get("success", True)),
         })
-        arrays = {"correspondence_error_px": corr, "triangulation_error_mm": 1e3 * tri_err,
+        if inputs["pinch"].attrs.get("moved"):  # points placed by the pinch (stages.pinch): the store holds those
+            held_err = 1e3 * np.linalg.norm(np.asarray(ep["object_points"], float) - kp_cam0, axis=1)
+            figures["object_point_error_mm"] = _med(held_err)
+            arrays["object_point_error_mm"] = held_err
+        arrays.update({"correspondence_error_px": corr, "triangulation_error_mm": 1e3 * tri_err,
                   "tracking_error_px": np.array([np.nan if (m := _med(row)) is None else m for row in tr_err]),
-                  "object_points_true": kp_cam0, "uv0_true": uv_true0}
+                  "object_points_true": kp_cam0, "uv0_true": uv_true0})
     return Output(arrays=arrays, attrs={"figures": figures, "ground_truth": found is not None})

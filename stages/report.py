@@ -28,7 +28,9 @@ from pipeline.store import write_store
 FRAME = "first camera frame of each episode: OpenCV axes (x right, y down, z forward), metres"
 ACTION_KEYS = ["thumb_x", "thumb_y", "thumb_z", "index_x", "index_y", "index_z", "gripper"]
 FIGURES = [("correspondence_error_px", "correspondence error (px)"), ("tracking_error_px", "tracking error (px)"),
-           ("triangulation_error_mm", "triangulation error (mm)"), ("action_error_cm", "action label error (cm)"),
+           ("triangulation_error_mm", "triangulation error (mm)"),
+           ("object_point_error_mm", "object point error, the pinched points placed over the pinch (mm)"),
+           ("action_error_cm", "action label error (cm)"),
            ("thumb_error_cm", "thumb error (cm)"), ("index_error_cm", "index error (cm)"),
            ("reproj_error_px", "mean inlier reprojection error (px)"),
            ("reproj_error_px_1408", "mean inlier reprojection error at 1408 px (px)")]

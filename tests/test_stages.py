@@ -769,3 +769,62 @@ def test_the_matcher_reports_its_other_placements_and_keeps_the_same_match():
     plain = map_labels(lab, img, CorrespondenceParams())
     assert plain.alternatives is None and plain.diag == m.diag
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(plain[:2] + plain[3:5], m[:2] + m[3:5]))
+
+
+def test_the_pinched_point_is_placed_over_the_pinch_at_its_learnt_height():
+    """``pinch``: 12 demonstrations, gravity tilted in the first camera frame as a head sees it, each with a
+    fruit's top 19 mm over the tips' midpoint at the first closed frame (the camera's constant MPS correction
+    applied first). The triangulated tops are off by up to 3 cm, mostly along the camera's ray, one of them
+    grossly: every top goes to the vertical through its pinch, at the median height over it (within a few mm of
+    19 mm), the other points stay; a demonstration that never closes keeps its triangulated top; below the
+    minimum nothing moves and the task level says why; an unknown name is an error."""
+    from pipeline.stage import TASK_LEVEL
+    from stages.pinch import PinchParams, pinch
+
+    rng = np.random.default_rng(11)
+    R_world_cam0 = Rotation.from_euler("x", -125, degrees=True).as_matrix()  # looking down at the table
+    gravity_world = np.array([0.0, 0.0, -1.0])
+    up_cam0 = -(R_world_cam0.T @ gravity_world)
+    correction = np.array([0.004, -0.003, 0.002])  # MPS's constant error, camera frame
+    names = ["target/top", "bowl/centre"]
+
+    def demo(d: int, closes: bool = True):
+        T = np.tile(np.eye(4), (6, 1, 1))
+        T[:, :3, :3] = R_world_cam0  # a still head: the correction is the same in every frame
+        mid_true = np.array([0.05 * d - 0.3, 0.1, 0.55]) + rng.normal(0, 0.02, 3)
+        top_true = mid_true + 0.019 * up_cam0
+        ray = top_true / np.linalg.norm(top_true)
+        err = (0.03 if d == 3 else rng.normal(0, 0.012)) * ray + rng.normal(0, 0.003, 3)  # along the ray, mostly
+        acts = np.zeros((6, 7))
+        acts[:, 0:3] = mid_true - [0.025, 0, 0] - correction  # as the hand stage measures: before the correction
+        acts[:, 3:6] = mid_true + [0.025, 0, 0] - correction
+        acts[:, 6] = -1.0
+        if closes:
+            acts[3:, 6] = 1.0
+        bowl = np.array([0.1, 0.2, 0.7])
+        return {"ingest": _Entry({"T_world_cam": T, "gravity_world": gravity_world}, {}),
+                "actions": _Entry({"actions": acts}, {"first_grasp": 3 if closes else None}),
+                "shapes": _Entry({"object_points": np.array([top_true + err, bowl])}, {"point_names": names}),
+                "mps_prior": _Entry({"correction_cam_m": correction}, {})}, top_true, bowl
+
+    built = {f"ep{d:04d}": demo(d, closes=d != 7) for d in range(12)}
+    inputs = {e: v[0] for e, v in built.items()}
+    out = pinch.fn(inputs, PinchParams(points=("target/top",)))
+    assert out[TASK_LEVEL].attrs["demonstrations"] == 11
+    assert out[TASK_LEVEL].arrays["height_m"][0] == pytest.approx(0.019, abs=0.006)
+    for e, (_, top_true, bowl) in built.items():
+        pts = out[e].arrays["object_points"]
+        assert np.allclose(pts[1], bowl)  # not named: as it was
+        if e == "ep0007":  # never closes: as triangulated
+            assert np.allclose(pts[0], inputs[e]["shapes"]["object_points"][0]) and not out[e].arrays["moved"][0]
+            continue
+        off = pts[0] - top_true
+        assert np.linalg.norm(off - (off @ up_cam0) * up_cam0) < 1e-9  # on the pinch's vertical
+        assert abs(off @ up_cam0) < 0.006 and out[e].attrs["moved"] == ["target/top"]
+    few = pinch.fn(dict(list(inputs.items())[:3]), PinchParams(points=("target/top",)))
+    assert "need >= 5" in few[TASK_LEVEL].attrs["reason"] and not any(
+        few[e].arrays["moved"].any() for e in few if e != TASK_LEVEL)
+    assert all(np.array_equal(o.arrays["object_points"], inputs[e]["shapes"]["object_points"])
+               for e, o in pinch.fn(inputs, PinchParams()).items() if e != TASK_LEVEL)  # the default: nothing
+    with pytest.raises(ValueError, match="pinch.points names"):
+        pinch.fn(inputs, PinchParams(points=("lemon/top",)))

@@ -76,7 +76,7 @@ def test_depth_bias_recomputes_triangulate_and_what_follows_only(project):
     _run(project)
     m = _run(project, "--set", "triangulate.depth_bias=0.05")
     computed = {n for n, s in m["stages"].items() if s["computed"]}
-    assert computed == {"triangulate", "shapes", "episode", "outliers", "augment", "quality"}, computed
+    assert computed == {"triangulate", "shapes", "pinch", "episode", "outliers", "augment", "quality"}, computed
     for n in ("ingest", "hand_fusion", "actions", "correspondence", "tracking", "epipolar_filter"):
         assert len(m["stages"][n]["cached"]) >= N - 1 and not m["stages"][n]["computed"]
 

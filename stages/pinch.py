@@ -15,8 +15,8 @@ is the task's (``pinch.points``): it holds for a compact object pinched across i
 fruit, not for a point off the pinch (a handle's end); a person who pinches off the middle puts that offset into
 the point (the simulated person pinches every fruit at its middle: README "Limits").
 
-Outputs per episode: object_points (N, 3) first camera frame (the ``shapes`` points, the named ones moved),
-moved (N,) bool; attrs point_names, moved names. Task level: height_m (P,) per named point, attrs demonstrations,
+Outputs per episode: object_points (N, 3) first camera frame (the ``shapes`` points, the named ones moved);
+attrs point_names, moved (the names moved). Task level: height_m (P,) per named point, attrs demonstrations,
 reason (why nothing moved).
 """
 from __future__ import annotations
@@ -90,13 +90,10 @@ def pinch(inputs, params: PinchParams) -> dict[str, Output]:
         heights = np.median(np.stack(list(measured.values())), 0)
     out = {}
     for e in eids:
-        moved = np.zeros(len(names), bool)
-        p = pts[e]
         f = frames.get(e)
-        if np.all(np.isfinite(heights)) and rows and f is not None:
-            p = place_over_pinch(p, rows, f[0], f[1], heights)
-            moved[rows] = True
-        out[e] = Output(arrays={"object_points": p, "moved": moved},
-                        attrs={"point_names": names, "moved": [names[i] for i in np.flatnonzero(moved)]})
+        move = bool(rows) and f is not None and np.all(np.isfinite(heights))
+        p = place_over_pinch(pts[e], rows, f[0], f[1], heights) if move else pts[e]
+        out[e] = Output(arrays={"object_points": p},
+                        attrs={"point_names": names, "moved": [names[i] for i in rows] if move else []})
     out[TASK_LEVEL] = Output(arrays={"height_m": heights}, attrs={"demonstrations": len(measured), "reason": reason})
     return out

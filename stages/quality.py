@@ -80,11 +80,11 @@ def quality(inputs, params: QualityParams) -> Output:
             "thumb_error_cm": _med(100 * thumb_err), "index_error_cm": _med(100 * index_err),
             "success": bool(demo.get("success", True)),
         })
+        arrays = {"correspondence_error_px": corr, "triangulation_error_mm": 1e3 * tri_err,
+                  "tracking_error_px": np.array([np.nan if (m := _med(row)) is None else m for row in tr_err]),
+                  "object_points_true": kp_cam0, "uv0_true": uv_true0}
         if inputs["pinch"].attrs.get("moved"):  # points placed by the pinch (stages.pinch): the store holds those
             held_err = 1e3 * np.linalg.norm(np.asarray(ep["object_points"], float) - kp_cam0, axis=1)
             figures["object_point_error_mm"] = _med(held_err)
             arrays["object_point_error_mm"] = held_err
-        arrays.update({"correspondence_error_px": corr, "triangulation_error_mm": 1e3 * tri_err,
-                  "tracking_error_px": np.array([np.nan if (m := _med(row)) is None else m for row in tr_err]),
-                  "object_points_true": kp_cam0, "uv0_true": uv_true0})
     return Output(arrays=arrays, attrs={"figures": figures, "ground_truth": found is not None})

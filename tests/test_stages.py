@@ -816,14 +816,14 @@ def test_the_pinched_point_is_placed_over_the_pinch_at_its_learnt_height():
         pts = out[e].arrays["object_points"]
         assert np.allclose(pts[1], bowl)  # not named: as it was
         if e == "ep0007":  # never closes: as triangulated
-            assert np.allclose(pts[0], inputs[e]["shapes"]["object_points"][0]) and not out[e].arrays["moved"][0]
+            assert np.allclose(pts[0], inputs[e]["shapes"]["object_points"][0]) and not out[e].attrs["moved"]
             continue
         off = pts[0] - top_true
         assert np.linalg.norm(off - (off @ up_cam0) * up_cam0) < 1e-9  # on the pinch's vertical
         assert abs(off @ up_cam0) < 0.006 and out[e].attrs["moved"] == ["target/top"]
     few = pinch.fn(dict(list(inputs.items())[:3]), PinchParams(points=("target/top",)))
     assert "need >= 5" in few[TASK_LEVEL].attrs["reason"] and not any(
-        few[e].arrays["moved"].any() for e in few if e != TASK_LEVEL)
+        few[e].attrs["moved"] for e in few if e != TASK_LEVEL)
     assert all(np.array_equal(o.arrays["object_points"], inputs[e]["shapes"]["object_points"])
                for e, o in pinch.fn(inputs, PinchParams()).items() if e != TASK_LEVEL)  # the default: nothing
     with pytest.raises(ValueError, match="pinch.points names"):

@@ -678,3 +678,77 @@ def test_a_placement_one_face_over_is_turned_back_by_its_colours():
     assert np.abs(turned(off, deg) - true).max() < 0.1 * np.radians(1.0) + 1e-9
     assert turn_about_vertical(true, colours, rgb, cam, up_cam, TurnParams(enabled=True))[0] == 0.0
     assert turn_about_vertical(off, colours, rgb, cam, up_cam, TurnParams(enabled=True, margin=0.0))[0] == 0.0
+
+
+def _ray_cast_ellipsoid_on_table(semi: tuple[float, float, float], centre_xy: tuple[float, float]):
+    """A pinhole camera 0.55 m over a textured table (z = 0 in the base frame), looking 38 deg down at an
+    ellipsoid (semi-axes ``semi``, axis-aligned) resting on it, shaded by a light from one side: the RGB
+    (H, W, 3) uint8, z-depth (H, W) metres with LiDAR-like noise, camera, T_base_cam and the top (3,) base."""
+    from geometry.camera import Camera
+
+    cam = Camera("pinhole", 640, 480, (461.0, 461.0, 319.5, 239.5))
+    pitch = np.radians(38.0)
+    R_base_cam = np.array([[0.0, -np.sin(pitch), np.cos(pitch)],  # x right (-y), z forward and down (+x)
+                           [-1.0, 0.0, 0.0],
+                           [0.0, -np.cos(pitch), -np.sin(pitch)]])
+    T_base_cam = np.eye(4)
+    T_base_cam[:3, :3], T_base_cam[:3, 3] = R_base_cam, [-0.7, 0.0, 0.55]
+    u, v = np.meshgrid(np.arange(640.0), np.arange(480.0))
+    rays = cam.unproject(np.stack([u, v], -1)) @ R_base_cam.T  # (H, W, 3) base
+    o = T_base_cam[:3, 3]
+    c = np.array([*centre_xy, semi[2]])
+    s = np.asarray(semi, float)
+    d, oc = rays / s, (o - c) / s  # the ellipsoid as the unit sphere
+    a, b, cc = (d * d).sum(-1), 2 * (d * oc).sum(-1), oc @ oc - 1
+    disc = b * b - 4 * a * cc
+    t_obj = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    t_tab = -o[2] / rays[..., 2]
+    hit_obj = t_obj < t_tab
+    t = np.where(hit_obj, t_obj, t_tab)
+    P = o + rays * t[..., None]
+    rng = np.random.default_rng(3)
+    table = np.array([150.0, 130.0, 80.0]) * (0.9 + 0.2 * rng.random((480, 640, 1)))
+    n = (P - c) / s**2
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    light = np.array([0.3, 0.9, 0.6]) / np.linalg.norm([0.3, 0.9, 0.6])  # from the left of the view
+    shade = np.clip(0.25 + 0.85 * (n @ light), 0.25, 1.1)[..., None]
+    rgb = np.where(hit_obj[..., None], np.array([245.0, 130.0, 30.0]) * shade, table)
+    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
+    z_cam = (P - o) @ R_base_cam[:, 2]
+    depth = z_cam + rng.normal(0, 0.01, z_cam.shape) * z_cam**2
+    return rgb, depth, cam, T_base_cam, c + [0, 0, semi[2]], hit_obj
+
+
+@pytest.mark.parametrize("semi", [(0.028, 0.028, 0.024), (0.035, 0.025, 0.025)])
+def test_a_lone_objects_top_is_placed_by_its_silhouette_over_the_table(semi):
+    """``silhouette_top`` on a ray-cast ellipsoid (a tangerine, a lemon) resting on a table, shaded dark on one
+    side, its matched outline a disc 40 % of its radius off to the side and its top read 10 mm off. Read at the
+    right height, the top comes back within 1 mm of the true one (the silhouette's centroid is the centre's
+    image). Read 4 mm low, the centre is sought 2 mm low on its ray: the top moves away from the camera by
+    2 mm / tan(38 deg) = 2.6 mm, and keeps the height it was given. An outline on the bare table is not trusted."""
+    from sim_eval.robot.silhouette import SilhouetteParams, heights, silhouette_top
+
+    rgb, depth, cam, T_base_cam, top_base, hit = _ray_cast_ellipsoid_on_table(semi, (0.0, 0.02))
+    T_cam_base = se3.inv(T_base_cam)
+    to_cam = lambda P: se3.apply(T_cam_base, np.asarray(P, float)[None, None])[0][0]  # noqa: E731
+    to_base = lambda P: se3.apply(T_base_cam, np.asarray(P, float)[None, None])[0][0]  # noqa: E731
+    centre_uv = cam.project(to_cam(top_base - [0, 0, semi[2]])[None])[0][0]
+    r_px = np.sqrt(hit.sum() / np.pi)
+    a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    outline = centre_uv + [0.4 * r_px, -0.2 * r_px] + r_px * np.stack([np.cos(a), np.sin(a)], 1)
+    p, h = SilhouetteParams(enabled=True), heights(depth, cam, T_base_cam)
+    got = {}
+    for low in (0.0, 0.004):
+        read = top_base + [0.008, -0.006, -low]
+        out = silhouette_top(rgb, cam, outline, to_cam(read), T_base_cam, p, h)
+        assert out is not None
+        top_cam, uv, note = out
+        got[low] = to_base(top_cam)
+        assert abs(got[low][2] - read[2]) < 1e-9  # the height is the one read
+        assert np.allclose(uv, cam.project(top_cam[None])[0][0]) and "silhouette" in note
+    assert np.linalg.norm(got[0.0][:2] - top_base[:2]) < 0.001, (got[0.0], top_base)
+    away = T_base_cam[:2, 2] / np.linalg.norm(T_base_cam[:2, 2])  # the view's direction over the table
+    shift = got[0.004][:2] - got[0.0][:2]
+    assert abs(shift @ away - 0.002 / np.tan(np.radians(38.0))) < 0.0005 and abs(shift @ [-away[1], away[0]]) < 0.0005
+    bare = outline + [0.0, 150.0]
+    assert silhouette_top(rgb, cam, bare, to_cam(top_base), T_base_cam, p, h) is None

@@ -6,7 +6,7 @@ as the training data live in the first Aria camera frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -15,6 +15,8 @@ import numpy as np
 from geometry import se3
 from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
+
+from .silhouette import SilhouetteParams, heights, silhouette_top
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -189,6 +191,8 @@ class LoneParams:
     separation_px: float = 8.0  # at the phone's resolution; a fruit's apparent radius there is 8-15 px
     min_height_m: float = float("-inf")
     max_height_m: float = float("inf")
+    # the kept top then placed by its object's silhouette over the table plane (``silhouette.silhouette_top``)
+    silhouette: SilhouetteParams = field(default_factory=SilhouetteParams)
 
 
 def place_lone(placements: dict[str, list[tuple[np.ndarray, np.ndarray, float, str]]], T_base_cam: np.ndarray,
@@ -305,12 +309,19 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 (u, unproject(u[None], lone[[r]], back(h.outline)[None])[0], h.confidence, h.how)
                 for u, h in zip(u_alt, alts)]
         chosen, notes = place_lone(placements, T_base_cam, lone_params)
+        height_m = heights(depth, camera, T_base_cam) if lone_params.silhouette.enabled else None
         for g, k in chosen.items():
             if k > 0:
                 u, P, c, how = placements[g][k]
                 r = rows[g]
                 pts[r], uv[r], conf[r] = P, u, c
                 diag[g] = {"how": how, "confidence": c, "placement": notes[g]}
+            if lone_params.silhouette.enabled:
+                r = rows[g]
+                outline = region[r] if k == 0 else back(m.alternatives[g][k - 1].outline)
+                top = silhouette_top(rgb, camera, outline, pts[r], T_base_cam, lone_params.silhouette, height_m)
+                if top is not None:
+                    pts[r], uv[r], diag[g] = top[0], top[1], {**diag[g], "silhouette": top[2]}
     return PhonePoints(pts, dst, uv, conf, diag)
 
 

@@ -642,6 +642,13 @@ def test_lone_objects_are_placed_apart_and_at_their_heights():
     lost = {**placements, "kiwi": [(np.full(2, np.nan), np.full(3, np.nan), 0.9, "not found")]}
     chosen, _ = place_lone(lost, T_base_cam, LoneParams())
     assert chosen == {"kiwi": 0, "lemon": 0, "lime": 1, "tangerine": 0, "cherry": 0}  # a group not found takes no place
+    # the silhouettes' say: the lime's placement elsewhere is not a lime, its third is (taken though less confident);
+    # none of the tangerine's is plausible, so the checks without it decide as before
+    lime = placements["lime"] + [(*at(350, 0.04), 0.2, "elsewhere")]
+    plausible = {"lime": [False, False, True], "tangerine": [False, False]}
+    chosen, notes = place_lone({**placements, "lime": lime}, T_base_cam, LoneParams(min_height_m=0.025, max_height_m=0.07),
+                               plausible)
+    assert chosen == {"lemon": 0, "lime": 2, "tangerine": 1, "cherry": 0} and "placement 2" in notes["lime"]
 
 
 def test_a_placement_one_face_over_is_turned_back_by_its_colours():
@@ -752,3 +759,34 @@ def test_a_lone_objects_top_is_placed_by_its_silhouette_over_the_table(semi):
     assert abs(shift @ away - 0.002 / np.tan(np.radians(38.0))) < 0.0005 and abs(shift @ [-away[1], away[0]]) < 0.0005
     bare = outline + [0.0, 150.0]
     assert silhouette_top(rgb, cam, bare, to_cam(top_base), T_base_cam, p, h) is None
+
+
+def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
+    """``looks_like`` on the ray-cast tangerine: its outline (off to the side) passes with the reference's
+    colour and fails with a lime's; an outline on the bare table finds no silhouette of its size, and a disc of
+    the tangerine's colour painted on the table is found but stands on it."""
+    import cv2
+
+    from sim_eval.robot.silhouette import SilhouetteParams, heights, looks_like
+
+    semi = (0.028, 0.028, 0.024)
+    rgb, depth, cam, T_base_cam, top_base, hit = _ray_cast_ellipsoid_on_table(semi, (0.0, 0.02))
+    centre_uv = cam.project(se3.apply(se3.inv(T_base_cam), (top_base - [0, 0, semi[2]])[None, None])[0])[0][0]
+    r_px = np.sqrt(hit.sum() / np.pi)
+    a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    outline = centre_uv + [0.4 * r_px, -0.2 * r_px] + r_px * np.stack([np.cos(a), np.sin(a)], 1)
+    pix = rgb[hit].astype(float)
+    tangerine = (pix / pix.sum(1, keepdims=True)).mean(0)
+    lime = np.array([90.0, 170.0, 50.0]) / 310.0
+    p, h = SilhouetteParams(enabled=True), heights(depth, cam, T_base_cam)
+    assert looks_like(rgb, outline, h, tangerine, p) == (True, "")
+    ok, why = looks_like(rgb, outline, h, lime, p)
+    assert not ok and "colour" in why
+    ok, why = looks_like(rgb, outline + [0.0, 150.0], h, tangerine, p)
+    assert not ok and "of the outline" in why, why  # the bare table: no silhouette of the outline's size
+    # a tangerine-coloured disc painted on the table: its silhouette is the outline's, but it stands on the table
+    painted = rgb.copy()
+    cv2.circle(painted, tuple(int(v) for v in np.round(centre_uv + [0.0, 150.0])), int(round(r_px)),
+               tuple(int(v) for v in rgb[hit].mean(0)), -1)
+    ok, why = looks_like(painted, outline + [-0.4 * r_px, 150.0 + 0.2 * r_px], h, tangerine, p)
+    assert not ok and "over the table" in why, why

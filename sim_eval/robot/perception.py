@@ -16,7 +16,7 @@ from geometry import se3
 from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
 
-from .silhouette import SilhouetteParams, heights, silhouette_top
+from .silhouette import SilhouetteParams, heights, looks_like, silhouette_top
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -196,28 +196,40 @@ class LoneParams:
 
 
 def place_lone(placements: dict[str, list[tuple[np.ndarray, np.ndarray, float, str]]], T_base_cam: np.ndarray,
-               p: LoneParams) -> tuple[dict[str, int], dict[str, str]]:
+               p: LoneParams, plausible: dict[str, list[bool]] | None = None) -> tuple[dict[str, int], dict[str, str]]:
     """Per lone group, the index of the placement to keep among ``placements[g]`` = [(uv (2,) px, point_cam
     (3,) phone frame (NaN: no depth), confidence, how), ...], the matcher's kept one first, then its
     alternatives best first: the groups in order of their kept confidence, each taking its first placement
     that has depth, lies within ``p``'s heights over the table (z = 0 in the base frame) and lies at least
-    ``p.separation_px`` from every placement already taken (none: its first). Also a note per group that changed."""
+    ``p.separation_px`` from every placement already taken (none: its first). Given ``plausible`` (per group,
+    per placement: False where its silhouette is not the object's, ``silhouette.looks_like``), the first such
+    placement that is also plausible is taken before any other. Also a note per group that changed."""
     chosen, notes, taken = {}, {}, []
+
+    def admissible(g: str, k: int, checked: bool) -> float | None:  # the placement's height, or None
+        uv, P = placements[g][k][:2]
+        if not (np.isfinite(uv).all() and np.isfinite(P).all()):
+            return None
+        if checked and not plausible.get(g, [True] * (k + 1))[k]:
+            return None
+        h = float(se3.apply(T_base_cam, P[None, None])[0][0, 2])
+        ok = p.min_height_m <= h <= p.max_height_m and all(np.linalg.norm(uv - q) >= p.separation_px for q in taken)
+        return h if ok else None
+
     for g in sorted(placements, key=lambda g: -placements[g][0][2]):
         chosen[g] = 0
-        for k, (uv, P, c, how) in enumerate(placements[g]):
-            if not (np.isfinite(uv).all() and np.isfinite(P).all()):
-                continue
-            h = float(se3.apply(T_base_cam, P[None, None])[0][0, 2])
-            if p.min_height_m <= h <= p.max_height_m and all(np.linalg.norm(uv - q) >= p.separation_px for q in taken):
-                chosen[g] = k
-                if k:
-                    uv0, P0, c0, how0 = placements[g][0]
-                    h0 = (f"{100 * float(se3.apply(T_base_cam, P0[None, None])[0][0, 2]):.1f} cm"
-                          if np.isfinite(P0).all() else "no depth")
-                    notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, {100 * h:.1f} cm over the table) "
-                                f"over the matcher's ({how0}, {c0:.2f}, {h0})")
-                break
+        passes = (True, False) if plausible is not None else (False,)
+        found = next(((k, h) for checked in passes for k in range(len(placements[g]))
+                      if (h := admissible(g, k, checked)) is not None), None)
+        if found is not None and found[0]:
+            k, h = found
+            chosen[g] = k
+            _, _, c, how = placements[g][k]
+            uv0, P0, c0, how0 = placements[g][0]
+            h0 = (f"{100 * float(se3.apply(T_base_cam, P0[None, None])[0][0, 2]):.1f} cm"
+                  if np.isfinite(P0).all() else "no depth")
+            notes[g] = (f"kept placement {k} ({how}, confidence {c:.2f}, {100 * h:.1f} cm over the table) "
+                        f"over the matcher's ({how0}, {c0:.2f}, {h0})")
         if np.isfinite(placements[g][chosen[g]][0]).all():  # a group not found takes no place
             taken.append(placements[g][chosen[g]][0])
     return chosen, notes
@@ -308,17 +320,26 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
             placements[g] = [(uv[r], pts[r], float(conf[r]), m.diag[g]["how"])] + [
                 (u, unproject(u[None], lone[[r]], back(h.outline)[None])[0], h.confidence, h.how)
                 for u, h in zip(u_alt, alts)]
-        chosen, notes = place_lone(placements, T_base_cam, lone_params)
-        height_m = heights(depth, camera, T_base_cam) if lone_params.silhouette.enabled else None
+        height_m = plausible = None
+        if lone_params.silhouette.enabled:
+            height_m = heights(depth, camera, T_base_cam)
+            chroma = reference_chromaticity(str(labels_file), 2)
+            outlines = {g: [region[r]] + [back(h.outline) for h in m.alternatives.get(g, [])] for g, r in rows.items()}
+            looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], lone_params.silhouette)
+                         for o in outlines[g]] for g in rows}
+            if lone_params.silhouette.check:
+                plausible = {g: [ok for ok, _ in v] for g, v in looks.items()}
+        chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
         for g, k in chosen.items():
             if k > 0:
                 u, P, c, how = placements[g][k]
                 r = rows[g]
                 pts[r], uv[r], conf[r] = P, u, c
-                diag[g] = {"how": how, "confidence": c, "placement": notes[g]}
+                why = f" (the matcher's {looks[g][0][1]})" if plausible is not None and looks[g][0][1] else ""
+                diag[g] = {"how": how, "confidence": c, "placement": notes[g] + why}
             if lone_params.silhouette.enabled:
                 r = rows[g]
-                outline = region[r] if k == 0 else back(m.alternatives[g][k - 1].outline)
+                outline = outlines[g][k]
                 top = silhouette_top(rgb, camera, outline, pts[r], T_base_cam, lone_params.silhouette, height_m)
                 if top is not None:
                     pts[r], uv[r], diag[g] = top[0], top[1], {**diag[g], "silhouette": top[2]}

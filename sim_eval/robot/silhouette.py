@@ -2,15 +2,18 @@
 
 An object that one point labels alone (a fruit's top) is placed by the matcher's template, carried from the
 Aria's reference view: the labelled top sits where it sat in that view, and from the phone's viewpoint the top
-of a round object is elsewhere in its template (seen from 38 deg above the table it lies near the silhouette's
-upper edge). Its depth reading is the object's near surface, not its top. The silhouette says more: its
-centroid is the image of the object's centre (to well under a pixel for an object a few degrees wide), and
-the centre of an object resting on the table stands half its height above it. So the top is placed over the
-point where the ray through the silhouette's centroid meets the plane at half the top's height, at that
-height (the height read with depth, ``perception.point_depths``).
+of a round object is elsewhere in its template (seen from above at a slant, it lies near the silhouette's upper
+edge). Its depth reading is the object's near surface, not its top. The silhouette says more: its centroid is
+the image of the object's centre (to well under a pixel for an object a few degrees wide), and the centre of an
+object resting on the table stands half its height above it. So the top is placed over the point where the ray
+through the silhouette's centroid meets the plane at half the top's height, at that height (the height read
+with depth, ``perception.point_depths``): ``silhouette_top``.
 
-The silhouette is segmented by OpenCV's GrabCut, seeded by the matched outline: inside it probable object,
-its inner half certain object, the window's border certain background.
+The silhouette is segmented by OpenCV's GrabCut, seeded by the matched outline and by the depth's heights over
+the table (``heights``): probable object inside the outline and wherever the depth stands high, certain object
+where it stands higher still and reaches into the outline (else the outline's inner half), probable background
+where the depth reads the table, certain background at the window's border. A placement whose silhouette
+stands on the table or is not in its reference's colour is not the object (``looks_like``).
 """
 from __future__ import annotations
 
@@ -40,6 +43,23 @@ class SilhouetteParams:
     table_m: float = 0.005
     core_m: float = 0.02
     edge_px: int = 3  # the depth's flying pixels at an object's edge: its high readings eroded by this first
+    # with ``check``, a lone object's placement is skipped (``looks_like``) where its silhouette's median reading stands lower
+    # than this over the table, or its mean chromaticity lies further (L1) than this from the reference's at the
+    # labelled point. Chosen on the 100 first `dev` scenes' placements (docs/benchmarks.md 2026-12-25 (b)): of the
+    # right ones, 1 % stand lower than 13 mm and 1 % differ by more than 0.154; the median wrong one stands on the
+    # table and differs by 0.245
+    check: bool = True
+    min_height_m: float = 0.01
+    max_chroma: float = 0.16
+
+
+def outline_area(outline_uv: np.ndarray) -> float:
+    """The area (px^2) inside ``outline_uv`` (P, 2) px, NaN rows ignored."""
+    import cv2
+
+    poly = np.asarray(outline_uv, float)
+    poly = poly[np.isfinite(poly).all(1)]
+    return abs(cv2.contourArea(poly.astype(np.float32))) if len(poly) >= 3 else 0.0
 
 
 def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height_m: np.ndarray | None = None
@@ -96,6 +116,31 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
     return lab == int(np.argmax(overlap)), int(x0), int(y0)
 
 
+def looks_like(rgb: np.ndarray, outline_uv: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray,
+               p: SilhouetteParams) -> tuple[bool, str]:
+    """Whether the object segmented around ``outline_uv`` (P, 2) px is as large as its outline (within
+    ``p.min_area``-``p.max_area`` of its area, as ``silhouette_top`` trusts it), stands on the table (the median
+    of its ``height_m`` readings, (H, W) metres, at least ``p.min_height_m``) and is in the colour of the
+    reference (``chroma_ref`` (3,), r, g, b over their sum; NaN: not checked), and why not."""
+    seg = segment(rgb, outline_uv, p, height_m)
+    if seg is None:
+        return False, "no silhouette"
+    fg, x0, y0 = seg
+    ratio = float(fg.sum()) / outline_area(outline_uv)
+    if not p.min_area <= ratio <= p.max_area:
+        return False, f"silhouette {ratio:.0%} of the outline"
+    win = (slice(y0, y0 + fg.shape[0]), slice(x0, x0 + fg.shape[1]))
+    h = height_m[win][fg]
+    h = h[np.isfinite(h)]
+    if not h.size or np.median(h) < p.min_height_m:
+        return False, f"stands {100 * np.median(h):.1f} cm over the table" if h.size else "no depth"
+    pix = rgb[win][fg].astype(float)
+    d = float(np.abs((pix / (pix.sum(1, keepdims=True) + 1e-6)).mean(0) - chroma_ref).sum())
+    if np.isfinite(chroma_ref).all() and not d <= p.max_chroma:
+        return False, f"colour {d:.2f} from the reference's"
+    return True, ""
+
+
 def heights(depth: np.ndarray, camera: Camera, T_base_cam: np.ndarray) -> np.ndarray:
     """Each pixel's height (H, W) metres over the table (z = 0 in the base frame) of its depth reading (z-depth
     (H, W) metres, NaN: none)."""
@@ -122,7 +167,7 @@ def silhouette_top(rgb: np.ndarray, camera: Camera, outline_uv: np.ndarray, top_
     fg, x0, y0 = seg
     poly = np.asarray(outline_uv, float)
     poly = poly[np.isfinite(poly).all(1)]
-    area_outline = abs(cv2.contourArea(poly.astype(np.float32)))
+    area_outline = outline_area(outline_uv)
     ratio = float(fg.sum()) / area_outline
     if not p.min_area <= ratio <= p.max_area:
         return None

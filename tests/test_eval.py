@@ -646,8 +646,8 @@ def test_lone_objects_are_placed_apart_and_at_their_heights():
     # none of the tangerine's is plausible, so the checks without it decide as before
     lime = placements["lime"] + [(*at(350, 0.04), 0.2, "elsewhere")]
     plausible = {"lime": [False, False, True], "tangerine": [False, False]}
-    chosen, notes = place_lone({**placements, "lime": lime}, T_base_cam, LoneParams(min_height_m=0.025, max_height_m=0.07),
-                               plausible)
+    heights = LoneParams(min_height_m=0.025, max_height_m=0.07)
+    chosen, notes = place_lone({**placements, "lime": lime}, T_base_cam, heights, plausible)
     assert chosen == {"lemon": 0, "lime": 2, "tangerine": 1, "cherry": 0} and "placement 2" in notes["lime"]
 
 

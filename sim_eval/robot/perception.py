@@ -320,27 +320,27 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
             placements[g] = [(uv[r], pts[r], float(conf[r]), m.diag[g]["how"])] + [
                 (u, unproject(u[None], lone[[r]], back(h.outline)[None])[0], h.confidence, h.how)
                 for u, h in zip(u_alt, alts)]
-        height_m = plausible = None
-        if lone_params.silhouette.enabled:
+        sil = lone_params.silhouette
+        height_m, looks = None, {}
+        if sil.enabled:
             height_m = heights(depth, camera, T_base_cam)
-            chroma = reference_chromaticity(str(labels_file), 2)
             outlines = {g: [region[r]] + [back(h.outline) for h in m.alternatives.get(g, [])] for g, r in rows.items()}
-            looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], lone_params.silhouette)
-                         for o in outlines[g]] for g in rows}
-            if lone_params.silhouette.check:
-                plausible = {g: [ok for ok, _ in v] for g, v in looks.items()}
+            if sil.check:  # (ok, why not) per placement
+                chroma = reference_chromaticity(str(labels_file), 2)
+                looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], sil) for o in outlines[g]]
+                         for g in rows}
+        plausible = {g: [ok for ok, _ in v] for g, v in looks.items()} if looks else None
         chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
         for g, k in chosen.items():
             if k > 0:
                 u, P, c, how = placements[g][k]
                 r = rows[g]
                 pts[r], uv[r], conf[r] = P, u, c
-                why = f" (the matcher's {looks[g][0][1]})" if plausible is not None and looks[g][0][1] else ""
+                why = f" (the matcher's {looks[g][0][1]})" if looks and looks[g][0][1] else ""
                 diag[g] = {"how": how, "confidence": c, "placement": notes[g] + why}
-            if lone_params.silhouette.enabled:
+            if sil.enabled:
                 r = rows[g]
-                outline = outlines[g][k]
-                top = silhouette_top(rgb, camera, outline, pts[r], T_base_cam, lone_params.silhouette, height_m)
+                top = silhouette_top(rgb, camera, outlines[g][k], pts[r], T_base_cam, sil, height_m)
                 if top is not None:
                     pts[r], uv[r], diag[g] = top[0], top[1], {**diag[g], "silhouette": top[2]}
     return PhonePoints(pts, dst, uv, conf, diag)

@@ -43,11 +43,12 @@ class SilhouetteParams:
     table_m: float = 0.005
     core_m: float = 0.02
     edge_px: int = 3  # the depth's flying pixels at an object's edge: its high readings eroded by this first
-    # with ``check``, a lone object's placement is skipped (``looks_like``) where its silhouette's median reading stands lower
-    # than this over the table, or its mean chromaticity lies further (L1) than this from the reference's at the
-    # labelled point. Chosen on the 100 first `dev` scenes' placements (docs/benchmarks.md 2026-12-25 (b)): of the
-    # right ones, 1 % stand lower than 13 mm and 1 % differ by more than 0.154; the median wrong one stands on the
-    # table and differs by 0.245
+    # with ``check``, a lone object's placement is taken after those that pass (``looks_like``) where its
+    # silhouette is not the outline's size, its median reading stands lower than ``min_height_m`` over the table,
+    # or its mean chromaticity lies further (L1) than ``max_chroma`` from the reference's at the labelled point.
+    # Chosen on the 100 first `dev` scenes' placements (docs/benchmarks.md 2026-12-25 (b)): of the right ones, 1 %
+    # stand lower than 13 mm and 1 % differ by more than 0.154; the median wrong one stands on the table and
+    # differs by 0.245
     check: bool = True
     min_height_m: float = 0.01
     max_chroma: float = 0.16

@@ -790,3 +790,41 @@ def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
                tuple(int(v) for v in rgb[hit].mean(0)), -1)
     ok, why = looks_like(painted, outline + [-0.4 * r_px, 150.0 + 0.2 * r_px], h, tangerine, p)
     assert not ok and "over the table" in why, why
+
+
+def test_a_lone_silhouette_does_not_depend_on_what_drew_from_opencvs_rng_before(monkeypatch):
+    """GrabCut's k-means start draws from OpenCV's thread RNG, which an evaluation worker shares across its
+    episodes. On a rendered fruit scene (`dev` 16) each lone object's silhouette is segmented again after other
+    draws from that RNG: the same pixels every time (without the seed, the lime's moved by 1-11 px of its ~450)."""
+    import cv2
+
+    import sim_eval.robot.perception as perception
+    from sim_eval.robot.evaluate import task_params
+    from sim_eval.robot.rollout import Controller, make_scene, observe, start_pose
+    from sim_eval.robot.silhouette import segment
+    from sim_eval.tasks import task_names
+
+    task = next(t for t in task_names() if (ROOT / "datasets" / t / "labels.json").exists() and any(
+        len(v) == 1 for v in json.loads((ROOT / "datasets" / t / "labels.json").read_text())["groups"].values()))
+    labels = ROOT / "datasets" / task / "labels.json"
+    p = dataclasses.replace(task_params(ROOT, task, ["eval.lone.silhouette.enabled=true"]), split="dev")
+    seen = []
+    real = perception.silhouette_top
+
+    def spy(rgb, camera, outline, top_cam, T, sp, height_m=None, seg=False):
+        seen.append((rgb, outline, sp, height_m))
+        return real(rgb, camera, outline, top_cam, T, sp, height_m, seg)
+
+    monkeypatch.setattr(perception, "silhouette_top", spy)
+    scene = make_scene(task, 16, p)
+    a_world = start_pose(scene, Controller(scene, p.control))
+    for _ in range(int(0.3 / scene.model.opt.timestep)):
+        scene.step()
+    observe(scene, a_world, p, labels)
+    assert seen
+    for rgb, outline, sp, height_m in seen:
+        segs = []
+        for draw in (10, 100, 1000):
+            cv2.randn(np.zeros((draw, draw)), 0, 1)
+            segs.append(segment(rgb, outline, sp, height_m))
+        assert all(g[1:] == segs[0][1:] and np.array_equal(g[0], segs[0][0]) for g in segs[1:])

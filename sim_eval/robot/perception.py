@@ -16,7 +16,7 @@ from geometry import se3
 from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
 
-from .silhouette import SilhouetteParams, heights, looks_like, silhouette_top
+from .silhouette import SilhouetteParams, heights, looks_like, segment, silhouette_top
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -325,10 +325,17 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
         if sil.enabled:
             height_m = heights(depth, camera, T_base_cam)
             outlines = {g: [region[r]] + [back(h.outline) for h in m.alternatives.get(g, [])] for g, r in rows.items()}
+            segs = {g: {} for g in rows}  # (g, k) -> the outline's segmentation, each computed once
+
+            def seg_of(g: str, k: int):
+                if k not in segs[g]:
+                    segs[g][k] = segment(rgb, outlines[g][k], sil, height_m)
+                return segs[g][k]
+
             if sil.check:  # (ok, why not) per placement
                 chroma = reference_chromaticity(str(labels_file), 2)
-                looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], sil) for o in outlines[g]]
-                         for g in rows}
+                looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], sil, seg_of(g, k))
+                             for k, o in enumerate(outlines[g])] for g in rows}
         plausible = {g: [ok for ok, _ in v] for g, v in looks.items()} if looks else None
         chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
         for g, k in chosen.items():
@@ -340,7 +347,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 diag[g] = {"how": how, "confidence": c, "placement": notes[g] + why}
             if sil.enabled:
                 r = rows[g]
-                top = silhouette_top(rgb, camera, outlines[g][k], pts[r], T_base_cam, sil, height_m)
+                top = silhouette_top(rgb, camera, outlines[g][k], pts[r], T_base_cam, sil, height_m, seg_of(g, k))
                 if top is not None:
                     pts[r], uv[r], diag[g] = top[0], top[1], {**diag[g], "silhouette": top[2]}
     return PhonePoints(pts, dst, uv, conf, diag)

@@ -107,6 +107,7 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
     mask[[0, -1], :] = cv2.GC_BGD
     mask[:, [0, -1]] = cv2.GC_BGD
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    cv2.setRNGSeed(0)  # GrabCut's k-means start draws from OpenCV's thread RNG: one seed, whatever ran before
     cv2.grabCut(crop, mask, None, bgd, fgd, p.iterations, cv2.GC_INIT_WITH_MASK)
     fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
     n, lab = cv2.connectedComponents(fg, connectivity=8)
@@ -117,13 +118,18 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
     return lab == int(np.argmax(overlap)), int(x0), int(y0)
 
 
+Segmentation = "tuple[np.ndarray, int, int] | None"  # ``segment``'s answer: (silhouette, x0, y0) or None
+
+
 def looks_like(rgb: np.ndarray, outline_uv: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray,
-               p: SilhouetteParams) -> tuple[bool, str]:
+               p: SilhouetteParams, seg: Segmentation | bool = False) -> tuple[bool, str]:
     """Whether the object segmented around ``outline_uv`` (P, 2) px is as large as its outline (within
     ``p.min_area``-``p.max_area`` of its area, as ``silhouette_top`` trusts it), stands on the table (the median
     of its ``height_m`` readings, (H, W) metres, at least ``p.min_height_m``) and is in the colour of the
-    reference (``chroma_ref`` (3,), r, g, b over their sum; NaN: not checked), and why not."""
-    seg = segment(rgb, outline_uv, p, height_m)
+    reference (``chroma_ref`` (3,), r, g, b over their sum; NaN: not checked), and why not. ``seg``: the
+    outline's ``segment`` where already computed."""
+    if seg is False:
+        seg = segment(rgb, outline_uv, p, height_m)
     if seg is None:
         return False, "no silhouette"
     fg, x0, y0 = seg
@@ -153,16 +159,18 @@ def heights(depth: np.ndarray, camera: Camera, T_base_cam: np.ndarray) -> np.nda
 
 
 def silhouette_top(rgb: np.ndarray, camera: Camera, outline_uv: np.ndarray, top_cam: np.ndarray,
-                   T_base_cam: np.ndarray, p: SilhouetteParams, height_m: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, str] | None:
+                   T_base_cam: np.ndarray, p: SilhouetteParams, height_m: np.ndarray | None = None,
+                   seg: Segmentation | bool = False) -> tuple[np.ndarray, np.ndarray, str] | None:
     """The top (3,) phone frame and its pixel (2,) of an object resting on the table (z = 0 in the base
     frame), from its silhouette around ``outline_uv`` (P, 2) px and ``top_cam`` (3,), its top as read with
-    depth (whose height over the table it keeps), and a note; None where the silhouette is not trusted."""
+    depth (whose height over the table it keeps), and a note; None where the silhouette is not trusted.
+    ``seg``: the outline's ``segment`` where already computed."""
     import cv2
 
     if not np.isfinite(top_cam).all():
         return None
-    seg = segment(rgb, outline_uv, p, height_m)
+    if seg is False:
+        seg = segment(rgb, outline_uv, p, height_m)
     if seg is None:
         return None
     fg, x0, y0 = seg

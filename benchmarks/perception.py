@@ -31,7 +31,7 @@ def run(out: Path, task: str | None = None, scenes: int = 6) -> dict:
     from geometry import se3
     from sim_eval.robot.evaluate import task_params
     from sim_eval.robot.perception import correspondence_points, privileged_points
-    from sim_eval.robot.rollout import Controller, make_scene, observe, start_pose
+    from sim_eval.robot.rollout import Controller, first_observation, make_scene
 
     out.mkdir(parents=True, exist_ok=True)
     task = task or lone_task()
@@ -46,21 +46,19 @@ def run(out: Path, task: str | None = None, scenes: int = 6) -> dict:
     errs: dict[str, list[float]] = {k: [] for k in variants}
     for i in range(scenes):
         scene = make_scene(task, i, p)
-        a_world = start_pose(scene, Controller(scene, p.control))
-        for _ in range(int(0.3 / scene.model.opt.timestep)):
-            scene.step()
-        ob = observe(scene, a_world, p, labels)
+        _, ob = first_observation(scene, Controller(scene, p.control), p, labels)
         cam = scene.cfg.phone.camera()
         prompt = scene.task.prompt(scene.layout)
+        names = ob.points.names
+        objects = [n.split("/")[0] for n in names]  # an output object of one point is a lone one
+        rows = [k for k, o in enumerate(objects) if objects.count(o) == 1]
+        truth_base = se3.apply(ob.T_base_cam, privileged_points(scene, scene.T_world_phone, names)[rows][None])[0]
         for name, lp in variants.items():
             t0 = time.perf_counter()
             pts = correspondence_points(ob.rgb, ob.depth, cam, labels, prompt, T_base_cam=ob.T_base_cam,
                                         placement=p.placement, lone_params=lp)
             times[name].append(time.perf_counter() - t0)
-            truth = privileged_points(scene, scene.T_world_phone, pts.names)
-            objects = [n.split("/")[0] for n in pts.names]  # an output object of one point is a lone one
-            rows = [k for k, o in enumerate(objects) if objects.count(o) == 1]
-            e = se3.apply(ob.T_base_cam, pts.points_cam[rows][None])[0] - se3.apply(ob.T_base_cam, truth[rows][None])[0]
+            e = se3.apply(ob.T_base_cam, pts.points_cam[rows][None])[0] - truth_base
             errs[name] += [float(v) for v in 1000 * np.linalg.norm(e[:, :2], axis=1)]
     res: dict = {"task": task, "scenes": scenes}
     for name in variants:

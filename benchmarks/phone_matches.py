@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sim_eval.robot.evaluate import task_params
     from sim_eval.robot.perception import privileged_points, store_up_axes, turn_by_colour
-    from sim_eval.robot.rollout import Controller, make_scene, observe, start_pose
+    from sim_eval.robot.rollout import Controller, first_observation, make_scene
     from stages.shapes import kabsch
 
     p = dataclasses.replace(task_params(REPO, a.task, a.sets), split=a.split)
@@ -51,10 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         seen = {}
         for name, q in (("without", without), ("with", p)):
             scene = make_scene(a.task, i, q)
-            a_world = start_pose(scene, Controller(scene, q.control))
-            for _ in range(int(0.3 / scene.model.opt.timestep)):
-                scene.step()
-            seen[name] = (scene, observe(scene, a_world, q, labels_file))
+            seen[name] = (scene, first_observation(scene, Controller(scene, q.control), q, labels_file)[1])
         scene, ob = seen["with"]
         pts, cam = ob.points, scene.cfg.phone.camera()
         truth = privileged_points(scene, scene.T_world_phone, pts.names)

@@ -733,7 +733,7 @@ def test_a_lone_objects_top_is_placed_by_its_silhouette_over_the_table(semi):
     right height, the top comes back within 1 mm of the true one (the silhouette's centroid is the centre's
     image). Read 4 mm low, the centre is sought 2 mm low on its ray: the top moves away from the camera by
     2 mm / tan(38 deg) = 2.6 mm, and keeps the height it was given. An outline on the bare table is not trusted."""
-    from sim_eval.robot.silhouette import SilhouetteParams, heights, silhouette_top
+    from sim_eval.robot.silhouette import SilhouetteParams, heights, segment, silhouette_top
 
     rgb, depth, cam, T_base_cam, top_base, hit = _ray_cast_ellipsoid_on_table(semi, (0.0, 0.02))
     T_cam_base = se3.inv(T_base_cam)
@@ -747,7 +747,7 @@ def test_a_lone_objects_top_is_placed_by_its_silhouette_over_the_table(semi):
     got = {}
     for low in (0.0, 0.004):
         read = top_base + [0.008, -0.006, -low]
-        out = silhouette_top(rgb, cam, outline, to_cam(read), T_base_cam, p, h)
+        out = silhouette_top(segment(rgb, outline, p, h), cam, outline, to_cam(read), T_base_cam, p)
         assert out is not None
         top_cam, uv, note = out
         got[low] = to_base(top_cam)
@@ -758,7 +758,7 @@ def test_a_lone_objects_top_is_placed_by_its_silhouette_over_the_table(semi):
     shift = got[0.004][:2] - got[0.0][:2]
     assert abs(shift @ away - 0.002 / np.tan(np.radians(38.0))) < 0.0005 and abs(shift @ [-away[1], away[0]]) < 0.0005
     bare = outline + [0.0, 150.0]
-    assert silhouette_top(rgb, cam, bare, to_cam(top_base), T_base_cam, p, h) is None
+    assert silhouette_top(segment(rgb, bare, p, h), cam, bare, to_cam(top_base), T_base_cam, p) is None
 
 
 def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
@@ -767,7 +767,7 @@ def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
     the tangerine's colour painted on the table is found but stands on it."""
     import cv2
 
-    from sim_eval.robot.silhouette import SilhouetteParams, heights, looks_like
+    from sim_eval.robot.silhouette import SilhouetteParams, heights, looks_like, segment
 
     semi = (0.028, 0.028, 0.024)
     rgb, depth, cam, T_base_cam, top_base, hit = _ray_cast_ellipsoid_on_table(semi, (0.0, 0.02))
@@ -779,16 +779,17 @@ def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
     tangerine = (pix / pix.sum(1, keepdims=True)).mean(0)
     lime = np.array([90.0, 170.0, 50.0]) / 310.0
     p, h = SilhouetteParams(enabled=True), heights(depth, cam, T_base_cam)
-    assert looks_like(rgb, outline, h, tangerine, p) == (True, "")
-    ok, why = looks_like(rgb, outline, h, lime, p)
+    looks = lambda img, o, ref: looks_like(img, segment(img, o, p, h), o, h, ref, p)  # noqa: E731
+    assert looks(rgb, outline, tangerine) == (True, "")
+    ok, why = looks(rgb, outline, lime)
     assert not ok and "colour" in why
-    ok, why = looks_like(rgb, outline + [0.0, 150.0], h, tangerine, p)
+    ok, why = looks(rgb, outline + [0.0, 150.0], tangerine)
     assert not ok and "of the outline" in why, why  # the bare table: no silhouette of the outline's size
     # a tangerine-coloured disc painted on the table: its silhouette is the outline's, but it stands on the table
     painted = rgb.copy()
     cv2.circle(painted, tuple(int(v) for v in np.round(centre_uv + [0.0, 150.0])), int(round(r_px)),
                tuple(int(v) for v in rgb[hit].mean(0)), -1)
-    ok, why = looks_like(painted, outline + [-0.4 * r_px, 150.0 + 0.2 * r_px], h, tangerine, p)
+    ok, why = looks(painted, outline + [-0.4 * r_px, 150.0 + 0.2 * r_px], tangerine)
     assert not ok and "over the table" in why, why
 
 
@@ -799,32 +800,28 @@ def test_a_lone_silhouette_does_not_depend_on_what_drew_from_opencvs_rng_before(
     import cv2
 
     import sim_eval.robot.perception as perception
+    from benchmarks.perception import lone_task
     from sim_eval.robot.evaluate import task_params
-    from sim_eval.robot.rollout import Controller, make_scene, observe, start_pose
-    from sim_eval.robot.silhouette import segment
-    from sim_eval.tasks import task_names
+    from sim_eval.robot.rollout import Controller, first_observation, make_scene
 
-    task = next(t for t in task_names() if (ROOT / "datasets" / t / "labels.json").exists() and any(
-        len(v) == 1 for v in json.loads((ROOT / "datasets" / t / "labels.json").read_text())["groups"].values()))
+    task = lone_task(ROOT)
     labels = ROOT / "datasets" / task / "labels.json"
     p = dataclasses.replace(task_params(ROOT, task, ["eval.lone.silhouette.enabled=true"]), split="dev")
     seen = []
-    real = perception.silhouette_top
+    real = perception.segment
 
-    def spy(rgb, camera, outline, top_cam, T, sp, height_m=None, seg=False):
+    def spy(rgb, outline, sp, height_m=None):  # each segmentation of the observation, kept to do again
         seen.append((rgb, outline, sp, height_m))
-        return real(rgb, camera, outline, top_cam, T, sp, height_m, seg)
+        return real(rgb, outline, sp, height_m)
 
-    monkeypatch.setattr(perception, "silhouette_top", spy)
+    monkeypatch.setattr(perception, "segment", spy)
     scene = make_scene(task, 16, p)
-    a_world = start_pose(scene, Controller(scene, p.control))
-    for _ in range(int(0.3 / scene.model.opt.timestep)):
-        scene.step()
-    observe(scene, a_world, p, labels)
+    first_observation(scene, Controller(scene, p.control), p, labels)
     assert seen
     for rgb, outline, sp, height_m in seen:
         segs = []
         for draw in (10, 100, 1000):
             cv2.randn(np.zeros((draw, draw)), 0, 1)
-            segs.append(segment(rgb, outline, sp, height_m))
-        assert all(g[1:] == segs[0][1:] and np.array_equal(g[0], segs[0][0]) for g in segs[1:])
+            segs.append(real(rgb, outline, sp, height_m))
+        assert all((g is None) == (segs[0] is None) for g in segs)
+        assert all(g is None or (g[1:] == segs[0][1:] and np.array_equal(g[0], segs[0][0])) for g in segs[1:])

@@ -334,7 +334,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
 
             if sil.check:  # (ok, why not) per placement
                 chroma = reference_chromaticity(str(labels_file), 2)
-                looks = {g: [looks_like(rgb, o, height_m, chroma[labels.groups[g][0]], sil, seg_of(g, k))
+                looks = {g: [looks_like(rgb, seg_of(g, k), o, height_m, chroma[labels.groups[g][0]], sil)
                              for k, o in enumerate(outlines[g])] for g in rows}
         plausible = {g: [ok for ok, _ in v] for g, v in looks.items()} if looks else None
         chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
@@ -347,7 +347,7 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 diag[g] = {"how": how, "confidence": c, "placement": notes[g] + why}
             if sil.enabled:
                 r = rows[g]
-                top = silhouette_top(rgb, camera, outlines[g][k], pts[r], T_base_cam, sil, height_m, seg_of(g, k))
+                top = silhouette_top(seg_of(g, k), camera, outlines[g][k], pts[r], T_base_cam, sil)
                 if top is not None:
                     pts[r], uv[r], diag[g] = top[0], top[1], {**diag[g], "silhouette": top[2]}
     return PhonePoints(pts, dst, uv, conf, diag)

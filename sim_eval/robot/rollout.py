@@ -169,6 +169,16 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
     return Observation(rgb, depth, T_base_cam, scene.T_world_base, pts, start_cam, scene.T_world_tcp())
 
 
+def first_observation(scene: RobotScene, ctrl: Controller, p: EvalParams, labels_file: Path
+                      ) -> tuple[np.ndarray, Observation]:
+    """The robot moved to its start (``start_pose``), the scene left to settle 0.3 s, then the phone's
+    observation: the start action (7,), world, and what the episode's policy is given."""
+    a_world = start_pose(scene, ctrl)
+    for _ in range(int(0.3 / scene.model.opt.timestep)):
+        scene.step()
+    return a_world, observe(scene, a_world, p, labels_file)
+
+
 def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels_file: Path,
                 video_path: Path | None = None, layout=None) -> dict:
     """One episode -> a result dict (success, reason, figures). ``actor_factory(scene) -> actor``;
@@ -178,10 +188,7 @@ def run_episode(task_name: str, index: int, p: EvalParams, actor_factory, labels
     t0 = time.perf_counter()
     scene = make_scene(task_name, index, p, layout)
     ctrl = Controller(scene, p.control)
-    a_world = start_pose(scene, ctrl)
-    for _ in range(int(0.3 / scene.model.opt.timestep)):
-        scene.step()
-    obs = observe(scene, a_world, p, labels_file)
+    a_world, obs = first_observation(scene, ctrl, p, labels_file)
     T_world_cam_true = scene.T_world_phone
     T_world_cam_est = scene.T_world_base @ obs.T_base_cam
     calib = {"position_mm": 1000 * float(np.linalg.norm(T_world_cam_est[:3, 3] - T_world_cam_true[:3, 3])),

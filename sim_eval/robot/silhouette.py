@@ -72,9 +72,7 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
 
     poly = np.asarray(outline_uv, float)
     poly = poly[np.isfinite(poly).all(1)]
-    if len(poly) < 3:
-        return None
-    area = abs(cv2.contourArea(poly.astype(np.float32)))
+    area = outline_area(poly)
     if area < 4.0:
         return None
     r = np.sqrt(area / np.pi)
@@ -118,22 +116,25 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
     return lab == int(np.argmax(overlap)), int(x0), int(y0)
 
 
-Segmentation = "tuple[np.ndarray, int, int] | None"  # ``segment``'s answer: (silhouette, x0, y0) or None
+Segmentation = tuple[np.ndarray, int, int]  # ``segment``'s answer: the silhouette (h, w) bool, its window's x0, y0
 
 
-def looks_like(rgb: np.ndarray, outline_uv: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray,
-               p: SilhouetteParams, seg: Segmentation | bool = False) -> tuple[bool, str]:
-    """Whether the object segmented around ``outline_uv`` (P, 2) px is as large as its outline (within
-    ``p.min_area``-``p.max_area`` of its area, as ``silhouette_top`` trusts it), stands on the table (the median
-    of its ``height_m`` readings, (H, W) metres, at least ``p.min_height_m``) and is in the colour of the
-    reference (``chroma_ref`` (3,), r, g, b over their sum; NaN: not checked), and why not. ``seg``: the
-    outline's ``segment`` where already computed."""
-    if seg is False:
-        seg = segment(rgb, outline_uv, p, height_m)
+def area_ratio(seg: Segmentation, outline_uv: np.ndarray) -> float:
+    """The silhouette's area against its outline's (``outline_uv`` (P, 2) px)."""
+    return float(seg[0].sum()) / outline_area(outline_uv)
+
+
+def looks_like(rgb: np.ndarray, seg: Segmentation | None, outline_uv: np.ndarray, height_m: np.ndarray,
+               chroma_ref: np.ndarray, p: SilhouetteParams) -> tuple[bool, str]:
+    """Whether the object ``segment`` found around ``outline_uv`` (P, 2) px (``seg``; None: none) is as large as
+    its outline (within ``p.min_area``-``p.max_area`` of its area, as ``silhouette_top`` trusts it), stands on
+    the table (the median of its ``height_m`` readings, (H, W) metres, at least ``p.min_height_m``) and is in the
+    colour of the reference (``chroma_ref`` (3,), r, g, b over their sum; NaN: not checked) in ``rgb``
+    (H, W, 3), and why not."""
     if seg is None:
         return False, "no silhouette"
     fg, x0, y0 = seg
-    ratio = float(fg.sum()) / outline_area(outline_uv)
+    ratio = area_ratio(seg, outline_uv)
     if not p.min_area <= ratio <= p.max_area:
         return False, f"silhouette {ratio:.0%} of the outline"
     win = (slice(y0, y0 + fg.shape[0]), slice(x0, x0 + fg.shape[1]))
@@ -158,31 +159,25 @@ def heights(depth: np.ndarray, camera: Camera, T_base_cam: np.ndarray) -> np.nda
     return P @ T_base_cam[2, :3] + T_base_cam[2, 3]
 
 
-def silhouette_top(rgb: np.ndarray, camera: Camera, outline_uv: np.ndarray, top_cam: np.ndarray,
-                   T_base_cam: np.ndarray, p: SilhouetteParams, height_m: np.ndarray | None = None,
-                   seg: Segmentation | bool = False) -> tuple[np.ndarray, np.ndarray, str] | None:
+def silhouette_top(seg: Segmentation | None, camera: Camera, outline_uv: np.ndarray, top_cam: np.ndarray,
+                   T_base_cam: np.ndarray, p: SilhouetteParams) -> tuple[np.ndarray, np.ndarray, str] | None:
     """The top (3,) phone frame and its pixel (2,) of an object resting on the table (z = 0 in the base
-    frame), from its silhouette around ``outline_uv`` (P, 2) px and ``top_cam`` (3,), its top as read with
-    depth (whose height over the table it keeps), and a note; None where the silhouette is not trusted.
-    ``seg``: the outline's ``segment`` where already computed."""
+    frame), from its silhouette ``seg`` (``segment`` around ``outline_uv`` (P, 2) px; None: none) and
+    ``top_cam`` (3,), its top as read with depth (whose height over the table it keeps), and a note; None where
+    the silhouette is not trusted."""
     import cv2
 
-    if not np.isfinite(top_cam).all():
-        return None
-    if seg is False:
-        seg = segment(rgb, outline_uv, p, height_m)
-    if seg is None:
+    if seg is None or not np.isfinite(top_cam).all():
         return None
     fg, x0, y0 = seg
-    poly = np.asarray(outline_uv, float)
-    poly = poly[np.isfinite(poly).all(1)]
-    area_outline = outline_area(outline_uv)
-    ratio = float(fg.sum()) / area_outline
+    ratio = area_ratio(seg, outline_uv)
     if not p.min_area <= ratio <= p.max_area:
         return None
     m = cv2.moments(fg.astype(np.uint8), binaryImage=True)
     uv_c = np.array([m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0])
-    if np.linalg.norm(uv_c - poly.mean(0)) > p.max_shift * np.sqrt(area_outline / np.pi):
+    poly = np.asarray(outline_uv, float)
+    poly = poly[np.isfinite(poly).all(1)]
+    if np.linalg.norm(uv_c - poly.mean(0)) > p.max_shift * np.sqrt(outline_area(outline_uv) / np.pi):
         return None
     top_base = se3.apply(T_base_cam, np.asarray(top_cam, float)[None, None])[0][0]
     h_top = float(top_base[2])

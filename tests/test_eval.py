@@ -793,6 +793,36 @@ def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
     assert not ok and "over the table" in why, why
 
 
+def test_a_lone_object_is_sought_where_something_stands_on_the_table_in_its_colour():
+    """``colour_blobs`` on the ray-cast tangerine, with a tangerine-coloured disc of its size painted on the
+    table: the one region found is the standing tangerine, its outline about its silhouette; none
+    where the expected area is 5 times its own, none in a lemon's colour."""
+    import cv2
+
+    from sim_eval.robot.silhouette import SilhouetteParams, colour_blobs, heights, outline_area
+
+    semi = (0.028, 0.028, 0.024)
+    rgb, depth, cam, T_base_cam, top_base, hit = _ray_cast_ellipsoid_on_table(semi, (0.0, 0.02))
+    h = heights(depth, cam, T_base_cam)
+    pix = rgb[hit].astype(float)
+    tangerine = (pix / pix.sum(1, keepdims=True)).mean(0)
+    v, u = np.nonzero(hit)
+    centroid = np.array([u.mean(), v.mean()])
+    area = float(hit.sum())
+    img = rgb.copy()
+    r_px = int(round(np.sqrt(area / np.pi)))
+    cv2.circle(img, (int(centroid[0]), int(centroid[1]) + 150), r_px, tuple(int(c) for c in pix.mean(0)), -1)
+    p = SilhouetteParams(enabled=True, blobs=True)
+    found = colour_blobs(img, h, tangerine, area, p)
+    assert len(found) == 1
+    inside = cv2.pointPolygonTest(found[0].astype(np.float32), tuple(float(x) for x in centroid), True)
+    assert inside > 0.5 * r_px, inside  # the outline is the standing tangerine's, around its centre
+    assert abs(outline_area(found[0]) / area - 1) < 0.25
+    assert colour_blobs(img, h, tangerine, 5.0 * area, p) == []  # a region 5x smaller than expected
+    lemon = np.array([240.0, 215.0, 50.0]) / 505.0
+    assert colour_blobs(img, h, lemon, area, p) == []
+
+
 def test_a_lone_silhouette_does_not_depend_on_what_drew_from_opencvs_rng_before(monkeypatch):
     """GrabCut's k-means start draws from OpenCV's thread RNG, which an evaluation worker shares across its
     episodes. On a rendered fruit scene (`dev` 16) each lone object's silhouette is segmented again after other

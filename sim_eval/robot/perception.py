@@ -16,7 +16,7 @@ from geometry import se3
 from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
 
-from .silhouette import SilhouetteParams, heights, looks_like, segment, silhouette_top
+from .silhouette import SilhouetteParams, colour_blobs, heights, looks_like, outline_area, segment, silhouette_top
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -336,6 +336,16 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 chroma = reference_chromaticity(str(labels_file), 2)
                 looks = {g: [looks_like(rgb, seg_of(g, k), o, height_m, chroma[labels.groups[g][0]], sil)
                              for k, o in enumerate(outlines[g])] for g in rows}
+                for g, r in rows.items():  # none passes: the regions standing on the table in its colour
+                    if not sil.blobs or any(ok for ok, _ in looks[g]):
+                        continue
+                    area = float(np.median([outline_area(o) for o in outlines[g]]))
+                    for o in colour_blobs(rgb, height_m, chroma[labels.groups[g][0]], area, sil):
+                        c = o.mean(0)
+                        placements[g].append((c, unproject(c[None], lone[[r]], o[None])[0], 0.0, "colour blob"))
+                        outlines[g].append(o)
+                        looks[g].append(looks_like(rgb, seg_of(g, len(outlines[g]) - 1), o, height_m,
+                                                   chroma[labels.groups[g][0]], sil))
         plausible = {g: [ok for ok, _ in v] for g, v in looks.items()} if looks else None
         chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
         for g, k in chosen.items():

@@ -52,6 +52,11 @@ class SilhouetteParams:
     check: bool = True
     min_height_m: float = 0.01
     max_chroma: float = 0.16
+    # with ``blobs`` (and ``check``), an object none of whose placements passes is also sought where the depth
+    # shows something standing on the table in its reference's colour (``colour_blobs``): at most ``max_blobs``
+    # regions, each of its outline's area within ``min_area``-``max_area`` (the median of its placements' outlines)
+    blobs: bool = False
+    max_blobs: int = 3
 
 
 def outline_area(outline_uv: np.ndarray) -> float:
@@ -147,6 +152,33 @@ def looks_like(rgb: np.ndarray, seg: Segmentation | None, outline_uv: np.ndarray
     if np.isfinite(chroma_ref).all() and not d <= p.max_chroma:
         return False, f"colour {d:.2f} from the reference's"
     return True, ""
+
+
+def colour_blobs(rgb: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray, area_px: float,
+                 p: SilhouetteParams) -> list[np.ndarray]:
+    """The outlines (P, 2) px of the regions of ``rgb`` (H, W, 3) whose pixels stand at least ``p.min_height_m``
+    over the table (``height_m`` (H, W) metres, NaN: no reading) and lie within ``p.max_chroma`` (L1) of the
+    chromaticity ``chroma_ref`` (3,), each ``p.min_area``-``p.max_area`` times ``area_px``; the most alike in
+    colour first, at most ``p.max_blobs``."""
+    import cv2
+
+    if not (np.isfinite(chroma_ref).all() and area_px > 0):
+        return []
+    img = cv2.GaussianBlur(rgb, (5, 5), 0).astype(np.float32)
+    chroma = img / (img.sum(2, keepdims=True) + 1e-6)
+    dist = np.abs(chroma - np.asarray(chroma_ref, np.float32)).sum(2)
+    mask = ((dist <= p.max_chroma) & (np.nan_to_num(height_m, nan=-1.0) >= p.min_height_m)).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    found = []
+    for k in range(1, n):
+        if not p.min_area * area_px <= stats[k, cv2.CC_STAT_AREA] <= p.max_area * area_px:
+            continue
+        region = (lab == k).astype(np.uint8)
+        contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        c = max(contours, key=cv2.contourArea)[:, 0].astype(float)
+        found.append((float(dist[lab == k].mean()), c[np.linspace(0, len(c) - 1, min(len(c), 32)).astype(int)]))
+    return [c for _, c in sorted(found, key=lambda t: t[0])[:p.max_blobs]]
 
 
 def heights(depth: np.ndarray, camera: Camera, T_base_cam: np.ndarray) -> np.ndarray:

@@ -793,6 +793,26 @@ def test_a_lone_placement_must_stand_on_the_table_in_its_references_colour():
     assert not ok and "over the table" in why, why
 
 
+def test_the_report_counts_the_scenes_with_a_point_far_off_and_those_refused():
+    """``summarise`` and ``markdown`` on three episode records with known point errors: one within 5 cm, one
+    with a point 8 cm off that was refused, one with a point 6 cm off that was sent (the benchmark's count)."""
+    from sim_eval.robot.evaluate import ActorSpec, markdown, summarise
+    from sim_eval.robot.rollout import EvalParams
+
+    def ep(i, err, refused):
+        return {"episode": i, "success": not refused, "reason": "r", "phase": "p", "point_error_mm": err,
+                "point_error_mm_median": float(np.median(err)), "perception_failed": ["why"] if refused else [],
+                "calibration": {"position_mm": 1.0, "rotation_deg": 0.1}}
+
+    eps = [ep(0, [10.0, 20.0], False), ep(1, [30.0, 80.0], True), ep(2, [60.0, float("nan")], False)]
+    r = summarise("bread", ActorSpec("policy", None), EvalParams(episodes=3), eps, "k", 1.0, 3)
+    assert (r["scenes_far"], r["scenes_far_refused"]) == (2, 1)
+    assert [e["point_error_mm_max"] for e in r["per_episode"]] == [20.0, 80.0, 60.0]
+    md = markdown(r)
+    assert "more than 5 cm off: 2 of 3 (1 of them refused" in md
+    assert "| 1 | no | p | r | 55.0 | 80.0 |" in md
+
+
 def test_a_lone_object_is_sought_where_something_stands_on_the_table_in_its_colour():
     """``colour_blobs`` on the ray-cast tangerine, with a tangerine-coloured disc of its size painted on the
     table: the one region found is the standing tangerine, its outline about its silhouette; none

@@ -232,9 +232,19 @@ def evaluate(task: str, actor: ActorSpec, p: EvalParams, root: Path, scheduler: 
     return report
 
 
+FAR_POINT_MM = 50.0  # a scene with an object point this far from the truth is counted (the benchmark's target: <= 1 in 30)
+
+
+def _max_point_error_mm(e: dict) -> float | None:
+    err = np.asarray(e.get("point_error_mm") or [], float)
+    return float(np.nanmax(err)) if np.isfinite(err).any() else None
+
+
 def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: str, wall: float, computed: int
               ) -> dict:
+    """The evaluation's report (``report.json``) from its episodes' records ``eps``."""
     k, n = sum(bool(e["success"]) for e in eps), len(eps)
+    far = [e for e in eps if (m := _max_point_error_mm(e)) is not None and m > FAR_POINT_MM]
     lo, hi = wilson(k, n)
     fails = Counter(_reason_class(e["reason"]) for e in eps if not e["success"])
     per = [e for e in eps if "point_error_mm_median" in e]
@@ -244,13 +254,15 @@ def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: 
             "failure_reasons": dict(fails.most_common()),
             "failure_phases": dict(Counter(e.get("phase", "unknown") for e in eps if not e["success"]).most_common()),
             "point_error_mm_median": float(np.median([e["point_error_mm_median"] for e in per])) if per else None,
+            "scenes_far": len(far) if per else None, "scenes_far_refused": sum(bool(e.get("perception_failed")) for e in far),
             "calibration_mm_max": float(max(e["calibration"]["position_mm"] for e in per)) if per else None,
             "calibration_deg_max": float(max(e["calibration"]["rotation_deg"] for e in per)) if per else None,
             "control_steps_per_s_median": float(np.median(sps)) if sps else None,
             "wall_s": round(wall, 1), "episodes_computed": computed,
             "params": dataclasses.asdict(p),
-            "per_episode": [{k2: e.get(k2) for k2 in ("episode", "success", "reason", "phase", "target", "table_height",
-                                                       "point_error_mm_median", "steps", "video")} for e in eps]}
+            "per_episode": [{**{k2: e.get(k2) for k2 in ("episode", "success", "reason", "phase", "target", "table_height",
+                                                          "point_error_mm_median", "steps", "video")},
+                             "point_error_mm_max": _max_point_error_mm(e)} for e in eps]}
 
 
 def _reason_class(reason: str) -> str:
@@ -275,13 +287,16 @@ def markdown(r: dict) -> str:
         lines.append(f"Object points on the phone frame: median error {r['point_error_mm_median']:.1f} mm "
                      f"(correspondence + depth against the true keypoints). ArUco calibration: at most "
                      f"{r['calibration_mm_max']:.1f} mm / {r['calibration_deg_max']:.2f} deg from the true phone pose.")
+        if r.get("scenes_far") is not None:
+            lines.append(f"Scenes with an object point more than {FAR_POINT_MM / 10:.0f} cm off: {r['scenes_far']} of "
+                         f"{r['episodes']} ({r['scenes_far_refused']} of them refused: perception failed).")
     if r["control_steps_per_s_median"]:
         lines.append(f"Control: {r['control_steps_per_s_median']:.0f} control steps/s (IK + physics), median over episodes.")
-    lines += ["", "| episode | success | phase | reason | point error (mm) |", "|---|---|---|---|---|"]
+    lines += ["", "| episode | success | phase | reason | point error (mm), median | max |", "|---|---|---|---|---|---|"]
     for e in r["per_episode"]:
-        pe = e.get("point_error_mm_median")
+        pe, pm = e.get("point_error_mm_median"), e.get("point_error_mm_max")
         lines.append(f"| {e['episode']} | {'yes' if e['success'] else 'no'} | {e.get('phase') or ''} | {e['reason']} | "
-                     f"{'' if pe is None else f'{pe:.1f}'} |")
+                     f"{'' if pe is None else f'{pe:.1f}'} | {'' if pm is None else f'{pm:.1f}'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -174,10 +174,10 @@ def colour_blobs(rgb: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray, 
     for k in range(1, n):
         if not p.min_area * area_px <= stats[k, cv2.CC_STAT_AREA] <= p.max_area * area_px:
             continue
-        region = (lab == k).astype(np.uint8)
-        contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        c = max(contours, key=cv2.contourArea)[:, 0].astype(float)
-        found.append((float(dist[lab == k].mean()), c[np.linspace(0, len(c) - 1, min(len(c), 32)).astype(int)]))
+        region = lab == k
+        contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        c = max(contours, key=cv2.contourArea)[:, 0].astype(float)  # (P, 2) px, at most 32 of its points kept
+        found.append((float(dist[region].mean()), c[np.linspace(0, len(c) - 1, min(len(c), 32)).astype(int)]))
     return [c for _, c in sorted(found, key=lambda t: t[0])[:p.max_blobs]]
 
 

@@ -18,9 +18,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sim_eval.robot.evaluate import FAR_POINT_MM
+
 REPO = Path(__file__).resolve().parent.parent
 OFF_PX = 12.0  # a match this far from its true pixel is counted off
-OFF_M = 0.05  # a scene with a point this far off is counted
+OFF_M = FAR_POINT_MM / 1000.0  # a scene with a point this far off is counted (as the evaluation's report counts it)
 
 
 def main(argv: list[str] | None = None) -> int:

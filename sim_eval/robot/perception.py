@@ -16,7 +16,8 @@ from geometry import se3
 from geometry.camera import Camera, scale_pixels
 from stages.correspondence import OBLIQUE_STRETCHES
 
-from .silhouette import SilhouetteParams, colour_blobs, heights, looks_like, outline_area, segment, silhouette_top
+from .silhouette import (SilhouetteParams, chromaticity_of, colour_blobs, heights, looks_like, outline_area, segment,
+                         silhouette_top)
 
 
 def render_phone(scene, width: int | None = None, height: int | None = None, depth: bool = True
@@ -339,13 +340,13 @@ def correspondence_points(rgb: np.ndarray, depth: np.ndarray, camera: Camera, la
                 for g, r in rows.items():  # none passes: the regions standing on the table in its colour
                     if not sil.blobs or any(ok for ok, _ in looks[g]):
                         continue
+                    ref = chroma[labels.groups[g][0]]
                     area = float(np.median([outline_area(o) for o in outlines[g]]))
-                    for o in colour_blobs(rgb, height_m, chroma[labels.groups[g][0]], area, sil):
+                    for o in colour_blobs(rgb, height_m, ref, area, sil):
                         c = o.mean(0)
                         placements[g].append((c, unproject(c[None], lone[[r]], o[None])[0], 0.0, "colour blob"))
                         outlines[g].append(o)
-                        looks[g].append(looks_like(rgb, seg_of(g, len(outlines[g]) - 1), o, height_m,
-                                                   chroma[labels.groups[g][0]], sil))
+                        looks[g].append(looks_like(rgb, seg_of(g, len(outlines[g]) - 1), o, height_m, ref, sil))
         plausible = {g: [ok for ok, _ in v] for g, v in looks.items()} if looks else None
         chosen, notes = place_lone(placements, T_base_cam, lone_params, plausible)
         for g, k in chosen.items():
@@ -533,7 +534,7 @@ def chromaticity(img: np.ndarray, uv: np.ndarray, half: int) -> np.ndarray:
     if not (np.isfinite(uv).all() and 0 <= x < img.shape[1] and 0 <= y < img.shape[0]):
         return np.full(3, np.nan)
     patch = img[max(0, y - half):y + half + 1, max(0, x - half):x + half + 1].reshape(-1, 3).astype(float)
-    return (patch / (patch.sum(1, keepdims=True) + 1e-6)).mean(0)
+    return chromaticity_of(patch).mean(0)
 
 
 @lru_cache(maxsize=4)

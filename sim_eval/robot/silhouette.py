@@ -121,6 +121,11 @@ def segment(rgb: np.ndarray, outline_uv: np.ndarray, p: SilhouetteParams, height
     return lab == int(np.argmax(overlap)), int(x0), int(y0)
 
 
+def chromaticity_of(rgb: np.ndarray) -> np.ndarray:
+    """The chromaticity (..., 3) of colours ``rgb`` (..., 3): each channel over their sum (brightness-invariant)."""
+    return rgb / (rgb.sum(-1, keepdims=True) + 1e-6)
+
+
 Segmentation = tuple[np.ndarray, int, int]  # ``segment``'s answer: the silhouette (h, w) bool, its window's x0, y0
 
 
@@ -148,7 +153,7 @@ def looks_like(rgb: np.ndarray, seg: Segmentation | None, outline_uv: np.ndarray
     if not h.size or np.median(h) < p.min_height_m:
         return False, f"stands {100 * np.median(h):.1f} cm over the table" if h.size else "no depth"
     pix = rgb[win][fg].astype(float)
-    d = float(np.abs((pix / (pix.sum(1, keepdims=True) + 1e-6)).mean(0) - chroma_ref).sum())
+    d = float(np.abs(chromaticity_of(pix).mean(0) - chroma_ref).sum())
     if np.isfinite(chroma_ref).all() and not d <= p.max_chroma:
         return False, f"colour {d:.2f} from the reference's"
     return True, ""
@@ -164,8 +169,7 @@ def colour_blobs(rgb: np.ndarray, height_m: np.ndarray, chroma_ref: np.ndarray, 
 
     if not (np.isfinite(chroma_ref).all() and area_px > 0):
         return []
-    img = cv2.GaussianBlur(rgb, (5, 5), 0).astype(np.float32)
-    chroma = img / (img.sum(2, keepdims=True) + 1e-6)
+    chroma = chromaticity_of(cv2.GaussianBlur(rgb, (5, 5), 0).astype(np.float32))
     dist = np.abs(chroma - np.asarray(chroma_ref, np.float32)).sum(2)
     mask = ((dist <= p.max_chroma) & (np.nan_to_num(height_m, nan=-1.0) >= p.min_height_m)).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import zarr
+from zarr.storage import MemoryStore
 
 from .hashing import array_digest, canonical_json, sha256_text
 from .stage import Output
@@ -42,18 +43,25 @@ def _chunks(a: np.ndarray) -> tuple[int, ...]:
 
 
 def write_group(path: Path, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> dict[str, Any]:
-    """Write arrays and attrs as a Zarr v3 group at ``path``; return their digest record."""
-    g = zarr.open_group(str(path), mode="w", zarr_format=3)
-    g.attrs.update(json.loads(canonical_json(attrs)))
+    """Write arrays and attrs as a Zarr v3 group at ``path`` (a folder that does not yet exist, or is
+    replaced); return their digest record. Zarr encodes the group in memory and its keys are then written as
+    the files a ``LocalStore`` would hold: Zarr's local store costs a thread round trip a file, about 3 ms an
+    array, which made publishing a store of a thousand episodes take 17 s (docs/benchmarks.md)."""
+    encoded: dict[str, Any] = {}
+    g = zarr.create_group(MemoryStore(encoded), zarr_format=3, attributes=json.loads(canonical_json(attrs)))
     record = {}
     for name, a in sorted(arrays.items()):
         a = np.asarray(a)
         if a.dtype == object:
             raise TypeError(f"array {name!r} has dtype object; stages must return numeric arrays")
-        z = g.create_array(name, shape=a.shape, dtype=a.dtype, chunks=_chunks(a) or None, fill_value=0)
-        if a.size:
-            z[...] = a
+        g.create_array(name, data=a, chunks=_chunks(a), fill_value=0)
         record[name] = {"shape": list(a.shape), "dtype": a.dtype.str, "digest": array_digest(a)}
+    path = Path(path)
+    shutil.rmtree(path, ignore_errors=True)
+    for key in sorted(encoded):  # "zarr.json", "<array>/zarr.json", "<array>/c/0/0", ...
+        f = path / key
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_bytes(encoded[key].to_bytes())
     return record
 
 

@@ -299,16 +299,18 @@ class Runner:
                 upstream_keys: dict[str, dict[str, dict[str, str]]] = {n: {} for n in self.dag.names}
                 plan: dict[str, list[dict[str, Any]]] = {n: [] for n in self.dag.names}
                 pending: list[str] = []  # per-episode stages waiting to be submitted (between fan-ins)
+                phases = []  # where the wall time goes: one entry per batch of per-episode stages or fan-in
                 for st in self.dag.stages:
                     if st.name not in self.selected:
                         continue
                     if st.fan_in:
-                        self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+                        phases.append(self._timed(self._flush, pending, eids, by_id, results, upstream_keys, plan,
+                                                  ex, bar))
                         pending = []
-                        self._fan_in(st, eids, results, upstream_keys, plan, ex, bar)
+                        phases.append(self._timed(self._fan_in, st, eids, results, upstream_keys, plan, ex, bar))
                     else:
                         pending.append(st.name)
-                self._flush(pending, eids, by_id, results, upstream_keys, plan, ex, bar)
+                phases.append(self._timed(self._flush, pending, eids, by_id, results, upstream_keys, plan, ex, bar))
                 if not self._corrupt:
                     break
         finally:
@@ -317,14 +319,18 @@ class Runner:
             ex.close()
         published = None
         failed = [r for n in self.dag.names for r in results[n].values() if r["status"] == "failed"]
+        t_publish = time.perf_counter()
         if not self.cfg.dry_run and not self.cfg.only and self.dag.publish is not None:
             published = self._publish(eids, results)
+        publish_s = time.perf_counter() - t_publish
         manifest = {
             "task": self.cfg.task,
             "started_utc": started.isoformat(),
             "wall_s": round(time.perf_counter() - t_start, 3),
             "executor": executor_name,
             "executor_start_s": round(executor_start_s, 3),
+            "phases": [p for p in phases if p["stages"]],
+            "publish_s": round(publish_s, 3),
             "dry_run": self.cfg.dry_run,
             "only": self.cfg.only,
             "force": list(self.cfg.force),
@@ -360,6 +366,16 @@ class Runner:
         if not self.cfg.dry_run:
             write_manifest(self.dataset_dir, manifest, started)
         return manifest
+
+    def _timed(self, phase, first, *args) -> dict[str, Any]:
+        """Run one phase (``_flush`` of the per-episode stages ``first``, or ``_fan_in`` of the stage ``first``)
+        and say what it took: its stages, the wall seconds from its first submission to its last result (the
+        executor's start included where it started there) and the tasks it computed."""
+        names = [first.name] if isinstance(first, Stage) else list(first)
+        before = len(self._computed)
+        t0 = time.perf_counter()
+        phase(first, *args)
+        return {"stages": names, "wall_s": round(time.perf_counter() - t0, 3), "computed": len(self._computed) - before}
 
     # -- per-episode stages between two fan-ins
     def _flush(self, names, eids, by_id, results, upstream_keys, plan, ex, bar, alone: bool = False) -> None:

@@ -484,6 +484,55 @@ def test_store_content_key_follows_the_data_not_where_it_came_from(tmp_path):
     assert key("c.zarr", z2, "folder-a", {"smooth": "fp1"}) != k
 
 
+def test_a_group_written_through_memory_holds_the_files_zarr_itself_writes(tmp_path):
+    """``write_group`` encodes in memory and writes the keys as files: the same files, byte for byte, as Zarr's
+    own local store writes for the same arrays and attributes (large, empty, boolean and integer arrays), and
+    they read back through Zarr; a folder already there is replaced, not merged."""
+    import zarr
+
+    from pipeline.cache import _chunks, write_group
+
+    rng = np.random.default_rng(3)
+    arrays = {"frames": rng.integers(0, 255, (40, 64, 64, 3), dtype=np.uint8),
+              "big": rng.normal(size=(9000, 70)), "empty": np.zeros((0, 3), np.float32),
+              "mask": rng.random(17) > 0.5, "ids": np.arange(5, dtype=np.int64)}
+    attrs = {"b": [1, 2.5, "x"], "a": {"nested": None}}
+    (tmp_path / "ours" / "stale").mkdir(parents=True)
+    record = write_group(tmp_path / "ours", arrays, attrs)
+    ref = zarr.open_group(str(tmp_path / "zarr"), mode="w", zarr_format=3)
+    ref.attrs.update(json.loads(canonical_json(attrs)))
+    for name, a in sorted(arrays.items()):
+        z = ref.create_array(name, shape=a.shape, dtype=a.dtype, chunks=_chunks(a), fill_value=0)
+        if a.size:
+            z[...] = a
+
+    def files(root):
+        return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+
+    ours, theirs = files(tmp_path / "ours"), files(tmp_path / "zarr")
+    assert sorted(ours) == sorted(theirs) and len(ours) > 2 * len(arrays)
+    assert "big/c/1/0" in ours  # 5 MB: more than one chunk
+    assert all(ours[k] == theirs[k] for k in ours)
+    g = zarr.open_group(str(tmp_path / "ours"), mode="r")
+    assert dict(g.attrs) == json.loads(canonical_json(attrs))
+    for name, a in arrays.items():
+        assert np.array_equal(g[name][...], a) and g[name].dtype == a.dtype
+        assert record[name]["shape"] == list(a.shape)
+
+
+def test_the_manifest_says_where_the_wall_time_went(tmp_path):
+    """Each batch of per-episode stages between fan-ins, each fan-in and the publish step get their wall
+    seconds; the batches' computed counts add up to the stages' computed entries."""
+    make_project(tmp_path, 4)
+    rc, m = run(tmp_path)
+    assert rc == 0
+    phases = m["phases"]
+    assert [p["stages"] for p in phases] == [["load", "scale", "smooth"], ["stats"], ["finish"]]
+    assert all(p["wall_s"] >= 0 for p in phases) and m["publish_s"] > 0
+    assert sum(p["wall_s"] for p in phases) + m["publish_s"] <= m["wall_s"]
+    assert sum(p["computed"] for p in phases) == sum(len(s["computed"]) for s in m["stages"].values()) + 1
+
+
 def test_fingerprinting_finds_each_module_where_the_import_system_would_without_importing_it():
     import importlib.util
 

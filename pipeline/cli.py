@@ -54,13 +54,27 @@ def _table(rows: list[list[Any]], head: list[str]) -> str:
     return "\n".join([line(head), "  ".join("-" * x for x in w)] + [line(r) for r in cols[1:]])
 
 
+def _where(manifest: dict[str, Any]) -> str:
+    """Where the wall time went: each phase that computed (its stages; the first includes the executor's start)
+    and the publish step."""
+    parts = []
+    for ph in manifest.get("phases", []):
+        if ph["computed"]:
+            names = ph["stages"]
+            label = names[0] if len(names) == 1 else f"{names[0]}..{names[-1]}"
+            parts.append(f"{ph['wall_s']:.1f} s {label}")
+    if manifest.get("publish_s"):
+        parts.append(f"{manifest['publish_s']:.1f} s publish")
+    return f" ({', '.join(parts)})" if parts else ""
+
+
 def summary(manifest: dict[str, Any]) -> str:
     rows = []
     for n, s in manifest["stages"].items():
         rows.append([n, len(s["computed"]), len(s["cached"]), len(s["dropped"]), len(s["failed"]),
                      len(s["skipped"]), f"{s['task_seconds']:.1f}"])
     out = [_table(rows, ["stage", "computed", "cached", "dropped", "failed", "skipped", "task s"])]
-    out.append(f"wall {manifest['wall_s']:.1f} s on {manifest['executor']}")
+    out.append(f"wall {manifest['wall_s']:.1f} s on {manifest['executor']}" + _where(manifest))
     if manifest.get("published"):
         p = manifest["published"]
         state = p.get("reason") or ("written" if p["written"] else "unchanged")

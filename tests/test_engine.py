@@ -531,6 +531,10 @@ def test_the_manifest_says_where_the_wall_time_went(tmp_path):
     assert all(p["wall_s"] >= 0 for p in phases) and m["publish_s"] > 0
     assert sum(p["wall_s"] for p in phases) + m["publish_s"] <= m["wall_s"]
     assert sum(p["computed"] for p in phases) == sum(len(s["computed"]) for s in m["stages"].values()) + 1
+    from pipeline.cli import summary
+
+    line = next(x for x in summary(m).splitlines() if x.startswith("wall "))
+    assert "s load..smooth" in line and "s stats" in line and "s finish" in line and line.endswith("s publish)")
 
 
 def test_fingerprinting_finds_each_module_where_the_import_system_would_without_importing_it():

@@ -45,7 +45,7 @@ def _chunks(a: np.ndarray) -> tuple[int, ...]:
 def write_group(path: Path, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> dict[str, Any]:
     """Write arrays and attrs as a Zarr v3 group at ``path`` (a folder that does not yet exist, or is
     replaced); return their digest record. Zarr encodes the group in memory and its keys are then written as
-    the files a ``LocalStore`` would hold: Zarr's local store costs a thread round trip a file, about 3 ms an
+    the files a ``LocalStore`` would hold: Zarr's local store costs a thread round trip a file, 3-5 ms of CPU an
     array, which made publishing a store of a thousand episodes take 17 s (docs/benchmarks.md)."""
     encoded: dict[str, Any] = {}
     g = zarr.create_group(MemoryStore(encoded), zarr_format=3, attributes=json.loads(canonical_json(attrs)))

@@ -53,8 +53,9 @@ def run(out: Path, episodes: int = 100) -> dict:
     for trim in ("65536", None):
         shutil.rmtree(out / "cache", ignore_errors=True)
         env = {"MALLOC_TRIM_THRESHOLD_": trim} if trim else {}
+        # --full: plan every key (the up-to-date check would otherwise stop the second run before any stage)
         dag[trim] = _run("dataset", "--task", DEFAULT_TASK, "--root", str(out), "--no-record", "--workers", "2",
-                         "--quiet", "--episodes", "20", env=env)
+                         "--quiet", "--episodes", "20", "--full", env=env)
     print(f"the DAG on 20 episodes: MALLOC_TRIM_THRESHOLD_=65536 {dag['65536']:.1f} s, unset (the default here) "
           f"{dag[None]:.1f} s: {dag['65536'] / dag[None]:.2f}x")
     return {"episodes": episodes, "frames": s["frames_recorded"], "record_wall_s": round(wall, 1),

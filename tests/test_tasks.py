@@ -75,3 +75,32 @@ def test_a_further_reference_view_is_told_apart_by_the_side_the_camera_sees_the_
         assert np.degrees(az[0]) == pytest.approx(135.0, abs=1e-6)
     # the broom's labels hold one further view of the head, and the task asks for a different side
     assert spec.extra_views == (("broom",), 1) and spec.extra_view_spread_deg >= 20.0
+
+
+def test_the_labels_check_finds_a_moved_point_and_a_changed_pixel_and_nothing_in_labels_rendered_alike(tmp_path):
+    """``labels --check`` renders the labels anew and compares them: labels rendered on this machine by this
+    code compare the same; a reference image with one pixel changed, and a labelled point moved 3 px, are named
+    with what changed, and the command exits 1."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import cv2
+
+    env = dict(os.environ, MUJOCO_GL="egl")
+    cmd = [sys.executable, "-m", "sim_eval.recorder.labels", "--task", "towel", "--out", str(tmp_path)]
+    assert subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300).returncode == 0
+    same = subprocess.run(cmd + ["--check"], env=env, capture_output=True, text=True, timeout=300)
+    assert same.returncode == 0 and same.stdout.split("\n")[:2] == ["labels.json: same", "reference.png: same"], same.stdout
+    img = cv2.imread(str(tmp_path / "reference.png"))
+    img[10, 20] = 255 - img[10, 20]
+    cv2.imwrite(str(tmp_path / "reference.png"), img)
+    labels = json.loads((tmp_path / "labels.json").read_text())
+    name = sorted(labels["points"])[0]
+    labels["points"][name][0] += 3.0
+    (tmp_path / "labels.json").write_text(json.dumps(labels))
+    changed = subprocess.run(cmd + ["--check"], env=env, capture_output=True, text=True, timeout=300)
+    assert changed.returncode == 1
+    assert f"0:points:{name} moved 3.00 px" in changed.stdout
+    assert "reference.png: 0.0 % of the pixels differ, by at most" in changed.stdout  # 1 pixel of 512 x 512

@@ -14,6 +14,7 @@ and the labels are the true keypoints projected into it. Writes ``datasets/<task
                                        # labelling some groups again, seen from other sides
 
     python -m sim_eval.recorder.labels --task bread
+    python -m sim_eval.recorder.labels --task bread --check   # do the committed ones match today's render?
 
 The groups, further views and part outlines are the task module's (``label_groups``, ``extra_views``,
 ``part_outlines``).
@@ -179,6 +180,36 @@ def make_labels(task: str, out_dir: Path, seed: int = REFERENCE_SEED, width: int
     return labels
 
 
+def compare_labels(committed: Path, rendered: Path) -> list[str]:
+    """One line per labels file and reference image of the folder ``committed`` against the same names in
+    ``rendered``: "<name>: same", or what differs (the labelled points and outlines that moved and by how many
+    px at most; an image's share of differing pixels and the largest difference in grey levels)."""
+    import cv2
+
+    def points_of(d: dict) -> dict[str, list]:
+        views = [d] + list(d.get("views", []))
+        return {f"{k}:{kind}:{name}": val for k, v in enumerate(views) for kind in ("points", "regions")
+                for name, val in v.get(kind, {}).items()}
+
+    old, new = (json.loads((f / "labels.json").read_text()) for f in (committed, rendered))
+    a, b = points_of(old), points_of(new)
+    moved = {n: float(np.max(np.abs(np.asarray(a[n], float) - np.asarray(b[n], float))))
+             for n in sorted(set(a) & set(b)) if np.shape(a[n]) != np.shape(b[n]) or not np.allclose(a[n], b[n])}
+    only = sorted(set(a) ^ set(b))
+    lines = ["labels.json: same" if not moved and not only else
+             "labels.json: " + "; ".join([f"{n} moved {d:.2f} px" for n, d in moved.items()]
+                                        + [f"{n} in one only" for n in only])]
+    for image in [new.get("image", "reference.png")] + [v["image"] for v in new.get("views", [])]:
+        x, y = cv2.imread(str(committed / image)), cv2.imread(str(rendered / image))
+        if x is None or x.shape != y.shape:
+            lines.append(f"{image}: {'missing' if x is None else f'size {x.shape} against {y.shape}'}")
+            continue
+        d = np.abs(x.astype(int) - y.astype(int)).max(axis=2)
+        lines.append(f"{image}: same" if not d.any() else
+                     f"{image}: {100 * float((d > 0).mean()):.1f} % of the pixels differ, by at most {int(d.max())}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     import os
 
@@ -188,10 +219,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="default: datasets/<task>")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="record.PARAM=VALUE",
                     help="the reference recordings' parameters (as egozero record takes them)")
+    ap.add_argument("--check", action="store_true",
+                    help="render the labels anew into a temporary folder and compare them with --out's; exit 1 "
+                         "where a labelled point, an outline or a pixel of a reference image differs")
     a = ap.parse_args(argv)
     out = Path(a.out) if a.out else Path(__file__).resolve().parents[2] / "datasets" / a.task
     from .record import params_from_sets
 
+    if a.check:
+        with tempfile.TemporaryDirectory() as tmp:
+            make_labels(a.task, Path(tmp), params=params_from_sets(a.sets))
+            lines = compare_labels(out, Path(tmp))
+        for line in lines:
+            print(line)
+        return 0 if all(line.endswith(": same") for line in lines) else 1
     labels = make_labels(a.task, out, params=params_from_sets(a.sets))
     print(f"{a.task}: {len(labels['points'])} labelled points -> {out / 'labels.json'}")
     return 0

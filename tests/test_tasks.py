@@ -99,8 +99,11 @@ def test_the_labels_check_finds_a_moved_point_and_a_changed_pixel_and_nothing_in
     labels = json.loads((tmp_path / "labels.json").read_text())
     name = sorted(labels["points"])[0]
     labels["points"][name][0] += 3.0
+    region = sorted(labels["regions"])[0]
+    labels["regions"][region] = labels["regions"][region][:-1]  # one corner fewer
     (tmp_path / "labels.json").write_text(json.dumps(labels))
     changed = subprocess.run(cmd + ["--check"], env=env, capture_output=True, text=True, timeout=300)
     assert changed.returncode == 1
     assert f"0:points:{name} moved 3.00 px" in changed.stdout
+    assert f"0:regions:{region} has another number of corners" in changed.stdout
     assert "reference.png: 0.0 % of the pixels differ, by at most" in changed.stdout  # 1 pixel of 512 x 512

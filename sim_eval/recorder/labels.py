@@ -193,11 +193,14 @@ def compare_labels(committed: Path, rendered: Path) -> list[str]:
 
     old, new = (json.loads((f / "labels.json").read_text()) for f in (committed, rendered))
     a, b = points_of(old), points_of(new)
+    common = sorted(set(a) & set(b))
+    reshaped = [n for n in common if np.shape(a[n]) != np.shape(b[n])]  # an outline with more or fewer corners
     moved = {n: float(np.max(np.abs(np.asarray(a[n], float) - np.asarray(b[n], float))))
-             for n in sorted(set(a) & set(b)) if np.shape(a[n]) != np.shape(b[n]) or not np.allclose(a[n], b[n])}
+             for n in common if n not in reshaped and not np.allclose(a[n], b[n])}
     only = sorted(set(a) ^ set(b))
-    lines = ["labels.json: same" if not moved and not only else
+    lines = ["labels.json: same" if not (moved or reshaped or only) else
              "labels.json: " + "; ".join([f"{n} moved {d:.2f} px" for n, d in moved.items()]
+                                        + [f"{n} has another number of corners" for n in reshaped]
                                         + [f"{n} in one only" for n in only])]
     for image in [new.get("image", "reference.png")] + [v["image"] for v in new.get("views", [])]:
         x, y = cv2.imread(str(committed / image)), cv2.imread(str(rendered / image))

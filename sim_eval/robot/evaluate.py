@@ -244,7 +244,8 @@ def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: 
               ) -> dict:
     """The evaluation's report (``report.json``) from its episodes' records ``eps``."""
     k, n = sum(bool(e["success"]) for e in eps), len(eps)
-    far = [e for e in eps if (m := _max_point_error_mm(e)) is not None and m > FAR_POINT_MM]
+    worst = [_max_point_error_mm(e) for e in eps]
+    far = [e for e, m in zip(eps, worst) if m is not None and m > FAR_POINT_MM]
     lo, hi = wilson(k, n)
     fails = Counter(_reason_class(e["reason"]) for e in eps if not e["success"])
     per = [e for e in eps if "point_error_mm_median" in e]
@@ -263,7 +264,7 @@ def summarise(task: str, actor: ActorSpec, p: EvalParams, eps: list[dict], key: 
             "params": dataclasses.asdict(p),
             "per_episode": [{**{k2: e.get(k2) for k2 in ("episode", "success", "reason", "phase", "target", "table_height",
                                                           "point_error_mm_median", "steps", "video")},
-                             "point_error_mm_max": _max_point_error_mm(e)} for e in eps]}
+                             "point_error_mm_max": m} for e, m in zip(eps, worst)]}
 
 
 def _reason_class(reason: str) -> str:

@@ -11,7 +11,7 @@ import platform
 import time
 from pathlib import Path
 
-SUITES = ["engine", "record", "stages", "resolution", "train", "eval", "policy", "evaluator", "perception"]
+SUITES = ["engine", "record", "versus", "stages", "resolution", "train", "eval", "policy", "evaluator", "perception"]
 
 
 def main() -> None:

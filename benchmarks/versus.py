@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from sim_eval.tasks import DEFAULT_TASK
+
 REPO = Path(__file__).resolve().parent.parent
 BASELINE_REV = "6346b65"
 EPISODES = 20
@@ -37,7 +39,7 @@ def _cli(code: Path, root: Path, *args: str) -> float:
 
 def _task_seconds(root: Path) -> float:
     """The newest run manifest's task seconds, all stages together."""
-    m = json.loads(sorted((root / "datasets/bread/runs").glob("*.json"))[-1].read_text())
+    m = json.loads(sorted((root / "datasets" / DEFAULT_TASK / "runs").glob("*.json"))[-1].read_text())
     return sum(v["task_seconds"] for v in m["stages"].values())
 
 
@@ -54,19 +56,19 @@ def run(out: Path, rev: str | None = None) -> dict:
         roots = {}
         for side, code in sides.items():
             roots[side] = out / f"root_{side}"
-            shutil.copytree(code / "datasets/bread", roots[side] / "datasets/bread",
+            shutil.copytree(code / "datasets" / DEFAULT_TASK, roots[side] / "datasets" / DEFAULT_TASK,
                             ignore=shutil.ignore_patterns("*.zarr", "runs", "report*"))
         rec, dag, task_s = {}, {}, {}
         for side in ("baseline", "now"):
-            rec[side] = _cli(sides[side], roots[side], "record", "--task", "bread", "--episodes", str(EPISODES),
+            rec[side] = _cli(sides[side], roots[side], "record", "--task", DEFAULT_TASK, "--episodes", str(EPISODES),
                              "--workers", "2")
         for side in ("now", "baseline"):
-            dag[side] = _cli(sides[side], roots[side], "dataset", "--task", "bread", "--episodes", str(EPISODES),
+            dag[side] = _cli(sides[side], roots[side], "dataset", "--task", DEFAULT_TASK, "--episodes", str(EPISODES),
                              "--workers", "2", "--no-record", "--quiet")
             task_s[side] = _task_seconds(roots[side])
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(old_code)], capture_output=True)
-    print(f"{EPISODES} bread demonstrations, 2 workers, the code of {rev} against today's, the same run:")
+    print(f"{EPISODES} {DEFAULT_TASK} demonstrations, 2 workers, the code of {rev} against today's, the same run:")
     print(f"  recording: {rec['baseline']:.1f} s against {rec['now']:.1f} s: {rec['baseline'] / rec['now']:.2f}x")
     print(f"  the DAG (fresh caches): {dag['baseline']:.1f} s against {dag['now']:.1f} s of wall time: "
           f"{dag['baseline'] / dag['now']:.2f}x; {task_s['baseline'] / EPISODES:.2f} against "

@@ -49,6 +49,7 @@ def run(out: Path, rev: str | None = None) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     old_code = out / "baseline_code"
+    subprocess.run(["git", "-C", str(REPO), "worktree", "prune"], check=True)  # an interrupted run's registration
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(old_code), rev], check=True,
                    capture_output=True)
     try:

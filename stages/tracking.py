@@ -48,6 +48,11 @@ class LucasKanadeParams:
     # objects of at most this apparent radius (px at 512 px width) are aligned as a whole, masked to their
     # region (not in the paper; 0 = never). Set per task (a fruit: 4-12 px, its bowl 25-46 px)
     whole_object_max_radius_px: float = 0.0
+    # not in the paper: a refinement patch whose first-frame structure tensor is an edge's (its smaller eigenvalue
+    # below this fraction of the larger) slides along the edge; it is stretched along the edge's dominant image
+    # axis until it is not, to at most ``edge_max_half_px`` (px at 512 px width) either side. 0 = never
+    edge_min_ratio: float = 0.0
+    edge_max_half_px: int = 48
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,52 @@ def window_sizes(p: LucasKanadeParams, width: int, N: int, object_radius_px: np.
         r = np.nan_to_num(np.asarray(object_radius_px, float), nan=1e9)
         win = np.minimum(win, np.maximum(np.round(1.6 * r).astype(int), 7) | 1)
     return win
+
+
+def structure_ratio(gx: np.ndarray, gy: np.ndarray, x: int, y: int, hx: int, hy: int) -> tuple[float, np.ndarray]:
+    """The structure tensor of the gradients ``gx``, ``gy`` (H, W) over the patch (2 hy + 1, 2 hx + 1) centred on
+    pixel (x, y): its smaller eigenvalue over the larger, and the smaller's eigenvector (2,) (along an edge)."""
+    px, py = gx[y - hy:y + hy + 1, x - hx:x + hx + 1].ravel(), gy[y - hy:y + hy + 1, x - hx:x + hx + 1].ravel()
+    w, V = np.linalg.eigh(np.array([[px @ px, px @ py], [px @ py, py @ py]], float))
+    return float(w[0] / w[1]) if w[1] > 0 else 0.0, V[:, 0]
+
+
+def patch_halves(p: LucasKanadeParams, gray0: np.ndarray, uv0: np.ndarray,
+                 max_half: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2) half-sizes (x, y) of each point's refinement patch in the first frame ``gray0`` (H, W) at uv0 (N, 2):
+    ``patch_px`` (scaled with the image) bounded by ``max_half`` (N,); an edge's (``edge_min_ratio``) stretched
+    along its dominant axis, one pixel at a time, until its structure tensor is no edge's, to at most
+    ``edge_max_half_px`` (scaled) and no farther than the image's border."""
+    import cv2
+
+    H, W = gray0.shape
+    base = np.full(len(uv0), int(round(p.patch_px * W / 512.0)) // 2)
+    if max_half is not None:
+        base = np.minimum(base, np.asarray(max_half, int))
+    halves = np.stack([base, base], 1)
+    if not p.edge_min_ratio:
+        return halves
+    g = gray0.astype(np.float32)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    longest = int(round(p.edge_max_half_px * W / 512.0))
+    for n in range(len(uv0)):
+        if not np.isfinite(uv0[n]).all():
+            continue
+        x, y = np.round(uv0[n]).astype(int)
+        h = int(base[n])
+        if x - h < 0 or y - h < 0 or x + h >= W or y + h >= H:
+            continue
+        ratio, along = structure_ratio(gx, gy, x, y, h, h)
+        if ratio >= p.edge_min_ratio:
+            continue
+        axis = 0 if abs(along[0]) >= abs(along[1]) else 1  # the image axis the edge runs along
+        room = min((x, W - 1 - x) if axis == 0 else (y, H - 1 - y))
+        hh = [h, h]
+        while hh[axis] < min(longest, room) and ratio < p.edge_min_ratio:
+            hh[axis] += 1
+            ratio, _ = structure_ratio(gx, gy, x, y, *hh)
+        halves[n] = hh
+    return halves
 
 
 def object_templates(p: LucasKanadeParams, width: int, uv0: np.ndarray, object_radius_px: np.ndarray | None,
@@ -126,6 +177,7 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: L
     templates = object_templates(p, frames.shape[2], uv0, object_radius_px, object_region_uv0)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
     gray = [cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY) for f in frames]
+    halves = patch_halves(p, gray[0], uv0, wins // 2) if F else np.zeros((N, 2), int)
     uv = np.full((N, F, 2), np.nan)
     vis = np.zeros((N, F), bool)
     ok0 = np.all(np.isfinite(uv0), 1)
@@ -153,7 +205,7 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: L
                     uv[n, t], vis[n, t] = q[k], True
         if p.refine:
             r, okr, A = refine_to_first(gray[0], gray[t], np.where(ok0[:, None], uv0, 0.0), np.nan_to_num(uv[:, t]),
-                                        vis[:, t].copy(), p, A, wins, templates)
+                                        vis[:, t].copy(), p, A, templates=templates, halves=halves)
             uv[:, t] = np.where(okr[:, None], r, np.nan)
             vis[:, t] = okr
         for n in np.nonzero(vis[:, t])[0]:
@@ -164,18 +216,20 @@ def lucas_kanade(frames: np.ndarray, uv0: np.ndarray, occluded: np.ndarray, p: L
 def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np.ndarray, vis: np.ndarray,
                     p: LucasKanadeParams, A_prev: np.ndarray | None = None,
                     max_patch: np.ndarray | None = None,
-                    templates: list[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    templates: list[np.ndarray | None] | None = None,
+                    halves: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Refine tracked points uv (N, 2) in ``gray`` against patches of the first frame ``gray0`` around uv0
     (N, 2) with an affine ECC (initialised at the tracked point, with the previous frame's linear part
     ``A_prev`` (N, 2, 2)). Chained optical flow drifts; this alignment to the first frame does not.
     ``templates`` (N; ``object_templates``): where not None, the point's patch is that mask's size and only
-    its pixels count. Returns the refined uv, the refined visibility and the linear parts."""
+    its pixels count. ``halves`` (N, 2): each patch's half-sizes (x, y) (``patch_halves``; by default ``patch_px``
+    bounded by ``max_patch`` (N,)). Returns the refined uv, the refined visibility and the linear parts."""
     import cv2
 
     N = len(uv0)
-    halves = np.full(N, int(round(p.patch_px * gray0.shape[1] / 512.0)) // 2)
-    if max_patch is not None:
-        halves = np.minimum(halves, np.asarray(max_patch) // 2)
+    if halves is None:
+        halves = patch_halves(dataclasses.replace(p, edge_min_ratio=0.0), gray0, uv0,
+                              None if max_patch is None else np.asarray(max_patch) // 2)
     H, W = gray.shape
     out, ok = uv.copy(), vis.copy()
     A = np.repeat(np.eye(2)[None], N, 0) if A_prev is None else A_prev.copy()
@@ -186,13 +240,13 @@ def refine_to_first(gray0: np.ndarray, gray: np.ndarray, uv0: np.ndarray, uv: np
         if not vis[n]:
             continue
         tmask = templates[n] if templates is not None else None
-        half = int(halves[n]) if tmask is None else (len(tmask) - 1) // 2
+        hx, hy = (int(halves[n][0]), int(halves[n][1])) if tmask is None else ((len(tmask) - 1) // 2,) * 2
         x0, y0 = np.round(uv0[n]).astype(int)
-        if x0 - half < 0 or y0 - half < 0 or x0 + half >= gray0.shape[1] or y0 + half >= gray0.shape[0]:
+        if x0 - hx < 0 or y0 - hy < 0 or x0 + hx >= gray0.shape[1] or y0 + hy >= gray0.shape[0]:
             continue  # too close to the border for a full patch: keep the flow estimate
-        tmpl = gray0[y0 - half:y0 + half + 1, x0 - half:x0 + half + 1].astype(np.float32)
+        tmpl = gray0[y0 - hy:y0 + hy + 1, x0 - hx:x0 + hx + 1].astype(np.float32)
         # warp: patch px (relative to its corner) -> image px; the patch centre maps to the tracked point
-        c = np.array([uv0[n][0] - (x0 - half), uv0[n][1] - (y0 - half)])
+        c = np.array([uv0[n][0] - (x0 - hx), uv0[n][1] - (y0 - hy)])
         M = np.zeros((2, 3), np.float32)
         M[:, :2] = A[n]
         M[:, 2] = uv[n] - A[n] @ c

@@ -828,3 +828,58 @@ def test_the_pinched_point_is_placed_over_the_pinch_at_its_learnt_height():
                for e, o in pinch.fn(inputs, PinchParams()).items() if e != TASK_LEVEL)  # the default: nothing
     with pytest.raises(ValueError, match="pinch.points names"):
         pinch.fn(inputs, PinchParams(points=("lemon/top",)))
+
+
+def _bar_scene(F: int, bar_dx: float, background_dx: float) -> np.ndarray:
+    """(F, 256, 512, 3) frames: a bright horizontal bar 7 px thick and 69 px long, with a textured cap at either
+    end, moving ``bar_dx`` px a frame along x over a textured background moving ``background_dx`` (farther away:
+    parallax). The bar's centre starts at pixel (128, 128)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:256, 0:512].astype(np.float32)
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (256, 512)).astype(np.float32), (0, 0), 3)
+    bg = 90 + 25 * bg / bg.std()
+    cap = 128 + 60 * cv2.GaussianBlur(rng.normal(0, 1, (17, 17)).astype(np.float32), (0, 0), 1.5)
+    frames = []
+    for t in range(F):
+        img = cv2.warpAffine(bg, np.float32([[1, 0, background_dx * t], [0, 1, 0]]), (512, 256),
+                             borderMode=cv2.BORDER_REFLECT)
+        x0 = 128 + bar_dx * t
+        img[(np.abs(yy - 128) <= 3) & (np.abs(xx - x0) <= 34)] = 220
+        for cx in (x0 - 40, x0 + 40):
+            M = np.float32([[1, 0, cx - 8], [0, 1, 120]])
+            drawn = cv2.warpAffine(cap, M, (512, 256), flags=cv2.INTER_LINEAR)
+            inside = (np.abs(xx - cx) <= 7.5) & (np.abs(yy - 128) <= 7.5)
+            img[inside] = drawn[inside]
+        frames.append(np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, 2))
+    return np.stack(frames)
+
+
+def test_an_edge_point_s_patch_is_stretched_along_the_edge_and_stops_sliding():
+    """A point on the middle of a bar (an edge: its 13 px patch sees only the bar's two long sides) while the
+    bar moves 1.5 px a frame and the background behind it 1.0: the square patch slides with the background,
+    0.5 px a frame along the bar; the patch stretched along the bar (``edge_min_ratio``) reaches its textured
+    caps and follows the bar. A point on a cap (a corner-like patch) keeps its square patch."""
+    import cv2
+
+    from stages.tracking import patch_halves
+
+    F = 12
+    frames = _bar_scene(F, 1.5, 1.0)
+    uv0 = np.array([[128.0, 128.0], [168.0, 128.0]])  # the bar's middle, its right cap
+    truth = uv0[:, None] + np.arange(F)[None, :, None] * np.array([1.5, 0.0])
+    gray0 = cv2.cvtColor(frames[0], cv2.COLOR_RGB2GRAY)
+    square, stretched = LucasKanadeParams(), LucasKanadeParams(edge_min_ratio=0.05)
+    assert patch_halves(square, gray0, uv0).tolist() == [[6, 6], [6, 6]]
+    halves = patch_halves(stretched, gray0, uv0)
+    assert halves[1].tolist() == [6, 6] and halves[0][1] == 6 and 30 <= halves[0][0] <= 48, halves
+    occ = np.zeros((F, 256, 512), np.uint8)
+    errors = {}
+    for name, p in (("square", square), ("stretched", stretched)):
+        uv, vis = lucas_kanade(frames, uv0, occ, p)
+        assert vis.all()
+        errors[name] = np.abs(uv - truth)[..., 0]  # (N, F) along the bar
+    assert errors["square"][0, -1] > 4.0  # slid with the background
+    assert errors["stretched"][0].max() < 0.5
+    assert errors["stretched"][1].max() < 0.5 and np.array_equal(errors["stretched"][1], errors["square"][1])

@@ -875,3 +875,74 @@ def test_a_lone_silhouette_does_not_depend_on_what_drew_from_opencvs_rng_before(
             segs.append(real(rgb, outline, sp, height_m))
         assert all((g is None) == (segs[0] is None) for g in segs)
         assert all(g is None or (g[1:] == segs[0][1:] and np.array_equal(g[0], segs[0][0])) for g in segs[1:])
+
+
+def _box_depth(cam, T_cam_box: np.ndarray, half: np.ndarray, table_n: np.ndarray, table_d: float,
+               with_box: bool = True) -> np.ndarray:
+    """A ray-cast depth map (H, W; z along the optical axis) of an upright box (half sizes ``half``, its frame
+    ``T_cam_box``) standing on the table plane n . x = d (phone frame)."""
+    u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    rays = cam.unproject(np.stack([u, v], -1).reshape(-1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_table = table_d / (rays @ table_n)
+        t = np.where(t_table > 0, t_table, np.inf)
+        if with_box:
+            R, c = T_cam_box[:3, :3], T_cam_box[:3, 3]
+            o, d = R.T @ -c, rays @ R  # the rays in the box's frame (from the camera's centre)
+            lo, hi = (-half - o) / d, (half - o) / d
+            t_near = np.minimum(lo, hi).max(1)
+            t_far = np.maximum(lo, hi).min(1)
+            t = np.where((t_near <= t_far) & (t_near > 0), np.minimum(t, t_near), t)
+    return (t * rays[:, 2]).reshape(cam.height, cam.width)
+
+
+def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth_supports():
+    """An upright box (an oven, 32 x 40 x 26 cm) on a table seen obliquely, ray-cast depth. Two of its nine
+    points read right (its top's front corners), the other seven matched elsewhere. Placed upright from each
+    pair of readings, the right pair's placement is the truth (within 1 mm) and the depth supports it; the
+    placements from wrong pairs are not kept. On the empty table's depth every placement floats in front of
+    the table and none is kept. From exact readings the placement is exact, whatever the yaw."""
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import PixelFitParams, best_upright_pair, place_upright_by_pair
+
+    cam = Camera("pinhole", 320, 240, (250.0, 250.0, 160.0, 120.0))
+    tilt = np.radians(50.0)  # the phone looks down at the table 50 deg
+    R_cam_world = np.array([[1, 0, 0], [0, -np.sin(tilt), -np.cos(tilt)], [0, np.cos(tilt), -np.sin(tilt)]])
+    up_cam = R_cam_world @ [0.0, 0.0, 1.0]
+    table_point = np.array([0.0, 0.0, 1.0])  # a point of the table, phone frame
+    half = np.array([0.16, 0.20, 0.13])
+    yaw = np.radians(25.0)
+    R_world_box = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    T_cam_box = np.eye(4)
+    T_cam_box[:3, :3] = R_cam_world @ R_world_box
+    T_cam_box[:3, 3] = table_point + half[2] * up_cam
+    # the front faces the phone (-y in the box's frame, the phone's side), points inset on the visible faces
+    shape = np.array([[-0.14, -0.18, 0.13], [0.14, -0.18, 0.13], [-0.14, 0.18, 0.13], [0.14, 0.18, 0.13],
+                      [0.0, 0.0, 0.13], [-0.12, -0.20, 0.0], [0.12, -0.20, 0.0], [-0.12, -0.20, 0.08],
+                      [0.12, -0.20, -0.08]])
+    true = shape @ T_cam_box[:3, :3].T + T_cam_box[:3, 3]
+    depth = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point))
+    assert np.isfinite(depth).all()
+
+    up_shape = np.array([0.0, 0.0, 1.0])
+    for j, y in enumerate(np.radians([-170.0, -30.0, 0.0, 90.0])):
+        Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+        moved = (shape @ Rz.T) @ T_cam_box[:3, :3].T + T_cam_box[:3, 3] + [0.01 * j, 0, 0]
+        assert np.allclose(place_upright_by_pair(shape, 1, 6, moved[1], moved[6], up_shape, up_cam), moved, atol=1e-9)
+
+    rng = np.random.default_rng(3)
+    read = true + rng.normal(0, 0.0005, true.shape)
+    read[2:] = true[2:] * (1.0 + rng.uniform(0.3, 0.8, (7, 1)))  # matched on the wall behind, further along
+    p = PixelFitParams(pairs=True)
+    found = best_upright_pair(shape, read, depth, cam, up_shape, up_cam, p)
+    assert found is not None
+    P, note = found
+    assert note["pair"] == [0, 1]
+    assert note["support"] >= p.pair_min_support and note["contradicting"] <= p.pair_max_contradicting
+    assert np.max(np.linalg.norm(P - true, axis=1)) < 0.005
+
+    empty = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point), with_box=False)
+    assert best_upright_pair(shape, read, empty, cam, up_shape, up_cam, p) is None
+    read_wrong = read.copy()
+    read_wrong[:2] = true[:2] * 1.4  # no pair reads right: the placements from any pair float or sink
+    assert best_upright_pair(shape, read_wrong, depth, cam, up_shape, up_cam, p) is None

@@ -406,6 +406,21 @@ class PixelFitParams:
     upright: bool = True
     sigma_tilt_deg: float = 3.0
     max_up_spread_deg: float = 5.0
+    # not in the paper: an upright object that fits its pixels nowhere (fewer than min_points agree) is placed
+    # again from each pair of its read points (``place_upright_by_pair``): upright on the table plane, turned
+    # about its normal so the pair's horizontal direction is the readings', the pair at its readings. A
+    # placement is scored by the phone's depth at all of its points' pixels (``depth_support``), which needs no
+    # match: a point whose reading lies within agree_m of it supports it, one whose reading lies more than
+    # pair_contradict_m behind it (the depth sees past where the object would be) contradicts it. The best
+    # placement (supporting less contradicting, then supporting) with at least pair_min_support supporting and at
+    # most pair_max_contradicting points is kept. Off: the object keeps its readings (and the check refuses it)
+    pairs: bool = False
+    pair_min_separation_m: float = 0.08  # a shorter pair turns the placement too much for its readings' errors
+    pair_length_tol_m: float = 0.03  # the readings' distance within this of the shape's, and their height difference
+    # a thin part (a handle 2.7 cm proud of its door) placed a centimetre or two off sees the surface behind it
+    pair_contradict_m: float = 0.05
+    pair_min_support: int = 5
+    pair_max_contradicting: int = 1
 
 
 def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
@@ -456,6 +471,80 @@ def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, c
     return P if np.isfinite(P).all() else None
 
 
+def upright_rotation(up_from: np.ndarray, up_to: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking the unit vector ``up_from`` (3,) onto the unit vector ``up_to`` (3,)."""
+    from scipy.spatial.transform import Rotation
+
+    a, b = np.asarray(up_from, float), np.asarray(up_to, float)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return Rotation.from_rotvec(np.pi * perp / np.linalg.norm(perp)).as_matrix()
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+
+
+def place_upright_by_pair(shape: np.ndarray, i: int, j: int, read_i: np.ndarray, read_j: np.ndarray,
+                          up_shape: np.ndarray, up_cam: np.ndarray) -> np.ndarray:
+    """The points (n, 3), phone frame, of an object's mean ``shape`` (n, 3; its own frame) standing upright (its
+    up axis ``up_shape`` (3,) along the table's normal ``up_cam`` (3,), phone frame), turned about the normal so
+    that its points ``i`` -> ``j`` run horizontally as the readings ``read_i`` -> ``read_j`` (3,) do, and
+    placed with the pair's midpoint at the readings' midpoint."""
+    n = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    R0 = upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n)
+    flat = np.eye(3) - np.outer(n, n)
+    a, b = flat @ (R0 @ (shape[j] - shape[i])), flat @ (np.asarray(read_j) - np.asarray(read_i))
+    yaw = np.arctan2(n @ np.cross(a, b), a @ b)
+    K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
+    R = (np.eye(3) + np.sin(yaw) * K + (1 - np.cos(yaw)) * K @ K) @ R0
+    t = 0.5 * (np.asarray(read_i) + np.asarray(read_j)) - R @ (0.5 * (shape[i] + shape[j]))
+    return shape @ R.T + t
+
+
+def depth_support(placed: np.ndarray, depth: np.ndarray, camera: Camera, agree_m: float, contradict_m: float
+                  ) -> tuple[int, int]:
+    """How many of a placement's points ``placed`` (n, 3), phone frame, the phone's ``depth`` (H, W; metres along
+    the optical axis) supports (the nearest surface around its pixel, ``depth_at``, within ``agree_m`` of it)
+    and contradicts (that surface more than ``contradict_m`` behind it: the phone sees past where the point
+    would be). A point out of view, without a reading, or behind something nearer counts for neither."""
+    proj, vis = camera.project(placed)
+    z = depth_at(depth, np.where(vis[:, None], proj, np.nan))
+    with np.errstate(invalid="ignore"):
+        d = z - placed[:, 2]
+        return int((vis & (np.abs(d) <= agree_m)).sum()), int((vis & (d > contradict_m)).sum())
+
+
+def best_upright_pair(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, camera: Camera, up_shape: np.ndarray,
+                      up_cam: np.ndarray, p: PixelFitParams) -> tuple[np.ndarray, dict] | None:
+    """Of the upright placements from each pair of an object's read points ``read`` (n, 3; NaN rows unread) whose
+    shape points lie at least ``p.pair_min_separation_m`` apart and whose readings keep the shape's distance
+    and height difference within ``p.pair_length_tol_m``, the best by ``depth_support`` (most supporting less
+    contradicting, then most supporting) if it has at least ``p.pair_min_support`` supporting and at most
+    ``p.pair_max_contradicting`` contradicting points: its points (n, 3) and a note; else None."""
+    n_up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    R0 = upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n_up)
+    ok = np.flatnonzero(np.isfinite(read).all(1))
+    best = None
+    for a in range(len(ok)):
+        for b in range(a + 1, len(ok)):
+            i, j = int(ok[a]), int(ok[b])
+            ds, dr = R0 @ (shape[j] - shape[i]), read[j] - read[i]
+            if np.linalg.norm(ds) < p.pair_min_separation_m:
+                continue
+            if (abs(np.linalg.norm(dr) - np.linalg.norm(ds)) > p.pair_length_tol_m
+                    or abs(dr @ n_up - ds @ n_up) > p.pair_length_tol_m):
+                continue
+            P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
+            sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
+            if best is None or (sup - con, sup) > (best[1]["support"] - best[1]["contradicting"], best[1]["support"]):
+                best = (P, {"pair": [i, j], "support": sup, "contradicting": con})
+    if best is None or best[1]["support"] < p.pair_min_support or best[1]["contradicting"] > p.pair_max_contradicting:
+        return None
+    return best
+
+
 def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
                     p: PixelFitParams) -> int:
     """How many of an object's points agree with its placement ``placed`` (n, 3): matched (``uv`` (n, 2)) and
@@ -470,14 +559,16 @@ def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, 
 
 
 def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFitParams | None = None,
-                  T_base_cam: np.ndarray | None = None) -> PhonePoints:
+                  T_base_cam: np.ndarray | None = None, depth: np.ndarray | None = None) -> PhonePoints:
     """``pts`` with each object that has a mean shape in the store (``stages.shapes``; the objects themselves,
     not the rigid groups of several) placed by its points' pixels and depths (``place_by_pixels``) where at least
     as many of its points agree with that placement (``pixel_agreement``) as with the rigid fit to its confident
     readings (the shapes stage's), and at least ``p.min_points``: every point of the object then takes the
     placement's position; otherwise the readings stand for ``complete_points``. ``groups["pixel_fit"]`` keeps,
     per object, both counts and which was kept. Given ``T_base_cam`` (4, 4), an object that stood upright in the
-    demonstrations (``store_up_axes``) is placed upright on the table (``p.upright``)."""
+    demonstrations (``store_up_axes``) is placed upright on the table (``p.upright``); with the phone's ``depth``
+    (H, W) too, one that fits its pixels nowhere is placed from a pair of its readings where ``p.pairs`` says so
+    (``best_upright_pair``; its note then holds ``by_pair``)."""
     from stages.shapes import ShapeParams, _fit
 
     p = p or PixelFitParams()
@@ -505,6 +596,11 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
         notes[obj] = {"agree_pixels": n_pix, "agree_readings": n_read, "kept": kept}
         if kept:
             out[idx] = P
+        elif (p.pairs and depth is not None and obj in ups and max(n_pix, n_read) < max(p.min_points, 3)):
+            found = best_upright_pair(sh.points, read, depth, camera, ups[obj], up_cam, p)
+            if found is not None:
+                out[idx] = found[0]
+                notes[obj]["by_pair"] = found[1]
     return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "pixel_fit": notes})
 
 
@@ -661,7 +757,7 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
                 if isinstance(d, dict) and d.get("shape_agreement") == 0.0]
     if p.min_agreeing:
         counts = pts.groups.get("pixel_fit", {})
-        agreeing = {obj: max(d["agree_pixels"], d["agree_readings"]) for obj, d in counts.items()}
+        agreeing = {obj: max(d["agree_pixels"], d["agree_readings"]) for obj, d in counts.items() if "by_pair" not in d}
         why += [f"{obj} fits its pixels nowhere ({n} points agree)"
                 for obj, n in agreeing.items() if n < p.min_agreeing]
     if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back

@@ -159,7 +159,7 @@ def observe(scene: RobotScene, a_world: np.ndarray, p: EvalParams, labels_file: 
         raise ValueError(f"eval points must be correspondence, mono_depth or privileged, got {p.points!r}")
     if p.shapes and p.points != "privileged":
         if p.points == "correspondence":  # fit_to_pixels returns pts as they are where it is off
-            pts = fit_to_pixels(pts, cam, labels_file.parent / "dataset.zarr", p.pixel_fit, T_base_cam)
+            pts = fit_to_pixels(pts, cam, labels_file.parent / "dataset.zarr", p.pixel_fit, T_base_cam, depth)
         pts = complete_points(pts, labels_file.parent / "dataset.zarr")
         if p.points == "correspondence":
             pts = turn_by_colour(pts, rgb, cam, labels_file, prompt, labels_file.parent / "dataset.zarr", T_base_cam,

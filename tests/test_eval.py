@@ -612,6 +612,9 @@ def test_the_placement_more_points_agree_with_is_kept():
     assert check_points(seen(2, 3), T_base_cam) == []
     assert check_points(seen(2, -1), T_base_cam) == ["oven fits its pixels nowhere (2 points agree)"]
     assert check_points(seen(2, -1), T_base_cam, p=CheckParams(min_agreeing=0)) == []
+    placed_by_pair = seen(2, -1)  # one placed from a pair of its readings (PixelFitParams.pairs) is not refused
+    placed_by_pair.groups["pixel_fit"]["oven"]["by_pair"] = {"pair": [0, 1], "support": 6, "contradicting": 0}
+    assert check_points(placed_by_pair, T_base_cam) == []
 
 
 def test_lone_objects_are_placed_apart_and_at_their_heights():

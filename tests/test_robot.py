@@ -126,10 +126,10 @@ def test_calibration_holds_in_every_evaluation_scene():
 
 
 
-def _fingers_on_a_fixed_bar(robot, pull_n: float) -> tuple[float | None, float, float]:
+def _fingers_on_a_fixed_bar(robot, pull_n: float, right: list | None = None) -> tuple[float | None, float, float]:
     """The robot at HOME closes on a 1.6 cm bar fixed 1 cm deep between its pads; then a force of ``pull_n``
     pulls the left finger open for 0.5 s. -> (time to close, s; the left finger's travel from its centre before
-    and after the pull, m)."""
+    and after the pull, m); ``right``, where given, receives the right finger's travel after the pull (m)."""
     import mujoco
 
     from sim_eval.robot.franka import FINGER_CLOSED_CMD, panda_actuators, panda_body
@@ -153,6 +153,8 @@ def _fingers_on_a_fixed_bar(robot, pull_n: float) -> tuple[float | None, float, 
     d.xfrc_applied[m.body("left_finger").id, :3] = pull_n * d.xmat[m.body("hand").id].reshape(3, 3)[:, 1]
     for _ in range(250):
         mujoco.mj_step(m, d)
+    if right is not None:
+        right.append(float(d.qpos[m.jnt_qposadr[m.joint("right_finger_joint").id]]))
     return t_closed, before, float(d.qpos[qa])
 
 
@@ -170,3 +172,22 @@ def test_the_servo_fingers_yield_to_a_pull_the_grasp_holds():
     assert 0.005 < before < 0.009  # on the bar's surface (8 mm radius, the pad 1.5 mm proud), not sunk into it
     assert after - before < 0.0015, (before, after)
     assert _fingers_on_a_fixed_bar(grasp, 100.0)[2] - before > 0.01
+
+
+def test_coupled_fingers_move_together_where_a_pull_moves_one_finger_alone():
+    """Each servo finger on its own: a 20 N pull opens the left finger 1 cm or more while the right stays on the
+    bar. Coupled (the Hand's one drive, an equality constraint): the fingers stay mirrored within 1 mm, the same pull
+    is held by both drives together (the left moves < 3 mm), and 60 N opens both alike."""
+    from sim_eval.robot.franka import RobotParams
+
+    right: list = []
+    _, before, after = _fingers_on_a_fixed_bar(RobotParams(), 20.0, right)
+    assert after - before > 0.01 and abs(right[0] - before) < 0.002, (before, after, right)
+    coupled = RobotParams(coupled_fingers=True)
+    right = []
+    t, before, after = _fingers_on_a_fixed_bar(coupled, 20.0, right)
+    assert t is not None and t < 0.6 and 0.005 < before < 0.009, (t, before)
+    assert after - before < 0.003 and abs(after - right[0]) < 0.001, (before, after, right)
+    right = []
+    _, before, after = _fingers_on_a_fixed_bar(coupled, 60.0, right)
+    assert after - before > 0.01 and abs(after - right[0]) < 0.001, (before, after, right)

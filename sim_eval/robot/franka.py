@@ -43,6 +43,10 @@ FINGER_MAX = 0.04
 # sets the speed, its armature, the spindle's reflected inertia, keeps the pads from sinking into what they hold);
 # a finger yields only to more than that force. 70 N is the Hand's continuous force and the setting labs report
 # using for every object (e.g. NVlabs/6dof-graspnet issue 12).
+# coupled fingers: the Franka Hand drives both fingers from one motor, so they move together, mirrored (the URDF's
+# mimic joint; MuJoCo Menagerie's panda an equality constraint between them). Uncoupled (the default), each finger is
+# its own servo: a held bar pushed along the closing axis moves one finger out as the other follows it in, with the
+# grip unchanged (measured on the oven: the bar 2 cm off centre before the door has opened 1 deg)
 FINGER_CLOSED_CMD = -0.03
 ARMS = ("stiff", "impedance")
 FINGERS = ("servo", "grasp")
@@ -56,6 +60,7 @@ class RobotParams:
     fingers: str = "servo"
     grasp_force_n: float = 70.0  # fingers "grasp": each finger's force (N)
     grasp_speed_m_s: float = 0.1  # and closing speed (m/s): 0.3 s from open onto a 1.6 cm bar
+    coupled_fingers: bool = False  # the two fingers mirrored by an equality constraint, as the Hand's are
 
     def __post_init__(self):
         if self.arm not in ARMS:
@@ -111,7 +116,8 @@ def panda_body(name: str = "panda", pos=(0.0, 0.0, 0.0), yaw: float = 0.0, robot
 
 
 def panda_actuators(robot: RobotParams = RobotParams()) -> str:
-    """The arm's seven joint actuators and the two fingers' (``RobotParams``)."""
+    """The arm's seven joint actuators and the two fingers' (``RobotParams``); with ``coupled_fingers`` also the
+    equality constraint that mirrors the fingers (MJCF text after the worldbody)."""
     gains = zip(KP, [k / 10 for k in KP]) if robot.arm == "stiff" else zip(KP_IMPEDANCE, KV_IMPEDANCE)
     acts = [f'<position name="act{i}" joint="joint{i}" kp="{kp}" kv="{kv}" ctrlrange="{lo} {hi}" '
             f'forcerange="{-t} {t}"/>'
@@ -124,7 +130,11 @@ def panda_actuators(robot: RobotParams = RobotParams()) -> str:
             gain, force = 'kp="3000"', f"{robot.grasp_force_n:g}"
         acts.append(f'<position name="act_{side}_finger" joint="{side}_finger_joint" {gain} '
                     f'ctrlrange="{FINGER_CLOSED_CMD} {FINGER_MAX}" forcerange="-{force} {force}"/>')
-    return "<actuator>" + "\n".join(acts) + "</actuator>"
+    out = "<actuator>" + "\n".join(acts) + "</actuator>"
+    if robot.coupled_fingers:  # Menagerie's constraint (solref, solimp) between the mirrored finger joints
+        out += ('<equality><joint name="couple_fingers" joint1="left_finger_joint" joint2="right_finger_joint" '
+                'solimp="0.95 0.99 0.001" solref="0.005 1"/></equality>')
+    return out
 
 
 def panda_xml(extra_world: str = "") -> str:

@@ -57,9 +57,10 @@ class SceneConfig:
     fingers: str = RobotParams.fingers
     grasp_force_n: float = RobotParams.grasp_force_n
     grasp_speed_m_s: float = RobotParams.grasp_speed_m_s
+    coupled_fingers: bool = RobotParams.coupled_fingers
 
     def robot(self) -> RobotParams:
-        return RobotParams(self.arm, self.fingers, self.grasp_force_n, self.grasp_speed_m_s)
+        return RobotParams(self.arm, self.fingers, self.grasp_force_n, self.grasp_speed_m_s, self.coupled_fingers)
 
 
 @dataclass(frozen=True)

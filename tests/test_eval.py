@@ -77,6 +77,51 @@ def test_forward_grasp_points_away_from_the_base_and_closes_across_the_bar():
     assert abs(T[:3, 1] @ [0, 1, 0]) < 1e-9  # the closing axis is across the bar (in the x-z plane)
 
 
+def test_the_arc_wrist_turns_a_held_bar_with_the_door_it_is_carried_round_on():
+    """A bar along y, 18 cm above a hinge parallel to it, carried round towards the base (the oven's door): with
+    ``closed_wrist="arc"`` the commanded gripper turns about the bar's axis (its x stays) by the door's angle, less
+    at most the angle at which the path first lies 2 cm from the close (7 deg in these 1 deg steps), and never more; the pads' tips stay on the bar (the TCP
+    keeps the pad offset along the turned approach); the release keeps the wrist, and the next open command takes the
+    plain retargeting. The held wrist
+    does not turn, and a grasp that does not close across a bar cannot take the arc."""
+    import dataclasses
+
+    from sim_eval.robot.control import Retargeter
+
+    held = GraspSpec("forward", "across", pitch_deg=40.0, pad_offset_m=0.02)
+    arc = dataclasses.replace(held, closed_wrist="arc")
+    hinge, r = np.array([0.7, 0.0, 0.05]), 0.18
+
+    def action(th_deg: float, grip: float) -> np.ndarray:
+        th = np.radians(th_deg)
+        mid = hinge + r * np.array([-np.sin(th), 0.0, np.cos(th)])  # the door's top tips towards the base (-x)
+        return np.r_[mid - [0, 0.05, 0], mid + [0, 0.05, 0], grip]
+
+    for spec, turns in ((held, False), (arc, True)):
+        rt = Retargeter(spec)
+        T0, _ = rt(action(0.0, -1.0))
+        T_close, _ = rt(action(0.0, 1.0))
+        for th in np.arange(1.0, 61.0, 1.0):
+            T, closed = rt(action(th, 1.0))
+            assert closed
+            turned = np.degrees(np.arccos(np.clip(T[:3, 2] @ T_close[:3, 2], -1, 1)))
+            assert np.allclose(T[:3, 0], T_close[:3, 0], atol=1e-9)  # about the bar's axis only
+            if turns:
+                assert th - 7.0 - 1e-6 <= turned <= th + 1e-6, (th, turned)
+                mid = action(th, 1.0)[:3] + [0, 0.05, 0]
+                assert np.allclose(T[:3, 3], mid + 0.02 * T[:3, 2], atol=1e-9)
+            else:
+                assert turned < 1e-6
+        if turns:  # the approach turned up with the door's inner face, from 40 deg down to 40 - (53..60) deg
+            assert -20.0 - 1e-6 <= np.degrees(np.arcsin(-T[2, 2])) <= -13.0 + 1e-6
+        T_release, _ = rt(action(60.0, -1.0))  # the release keeps the wrist where it is, the next command retargets
+        assert np.allclose(T_release[:3, :3], T[:3, :3])
+        T_open, _ = rt(action(60.0, -1.0))
+        assert np.isclose(np.degrees(np.arcsin(-T_open[2, 2])), 40.0)
+    with pytest.raises(ValueError, match="closing='across'"):
+        Retargeter(GraspSpec("down", "thumb_index", closed_wrist="arc"))
+
+
 def test_wilson_interval_known_values():
     from sim_eval.robot.evaluate import wilson
 

@@ -7,6 +7,7 @@ action), ``VisionActor`` (the image baseline), ``AffordanceActor`` (grasp + rele
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,6 +109,8 @@ class PolicyActor:
 
         self.spec = get_task(task).grasp
         c = control or ControlParams()
+        if c.closed_wrist:
+            self.spec = dataclasses.replace(self.spec, closed_wrist=c.closed_wrist)
         if c.policy_steps == -1:
             if not longest_demonstration:
                 raise ValueError("control.policy_steps=-1 needs the length of the policy's longest training demonstration")

@@ -83,6 +83,41 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     return se3.make_T(R, p), bool(action_base[6] > 0)
 
 
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation (3, 3) by ``angle`` (rad) about the unit ``axis`` (3,) (Rodrigues)."""
+    a = np.asarray(axis, float)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+class ArcWrist:
+    """The wrist turned with a handle held across its bar (``GraspSpec.closed_wrist="arc"``). A bar grasped across
+    its axis (the TCP's x at the close) that a hinge parallel to it carries round turns with the door: a gripper
+    whose orientation is held clamps it, and the door then turns only by turning the hand or by slipping out of the
+    fingers. The angle swept is read from the commanded fingertips' midpoints alone: in the plane across the bar,
+    the chord from where the gripper closed to the current command turns from the path's first direction (the
+    chord once it is ``start_m`` long) by half the arc's angle (the inscribed-angle theorem), so the door has turned
+    twice the chord's turn. The first direction is itself a chord, so the estimate lags the door by the angle of
+    that first ``start_m`` of arc (6 deg on the oven's 18 cm radius). ``turn(mid)`` -> the angle (rad), the sense
+    the chord's about the axis as it points; 0 until the path has left the close by ``start_m``; its size never
+    above ``max_rad``."""
+
+    def __init__(self, mid_close: np.ndarray, axis: np.ndarray, start_m: float = 0.02, max_rad: float = np.radians(90)):
+        self.p0, self.axis = np.asarray(mid_close, float), _unit(np.asarray(axis, float))
+        self.start_m, self.max_rad = start_m, max_rad
+        self.tau0: np.ndarray | None = None
+
+    def turn(self, mid: np.ndarray) -> float:
+        d = np.asarray(mid, float) - self.p0
+        d = d - (d @ self.axis) * self.axis  # in the plane across the bar
+        if self.tau0 is None:
+            if np.linalg.norm(d) < self.start_m:
+                return 0.0
+            self.tau0 = _unit(d)
+        chord = float(np.arctan2(self.axis @ np.cross(self.tau0, d), self.tau0 @ d))
+        return float(np.clip(2.0 * chord, -self.max_rad, self.max_rad))
+
+
 class Retargeter:
     """A stream of actions (7,) in the base frame -> TCP commands (``tcp_from_action``), carrying the last
     command's orientation and gripper for the wrist's continuity.
@@ -94,10 +129,17 @@ class Retargeter:
     runs the arm then stalled 35 cm from its command in 14 of 45 episodes (commanded yaws beyond -96 deg)."""
 
     def __init__(self, spec: GraspSpec, table_z: float = 0.0, R_base_tcp_start: np.ndarray | None = None):
+        if spec.closed_wrist not in ("held", "arc"):
+            raise ValueError(f"grasp closed_wrist must be 'held' or 'arc', got {spec.closed_wrist!r}")
+        if spec.closed_wrist == "arc" and (spec.closing != "across" or not spec.hold_yaw_closed):
+            raise ValueError("grasp closed_wrist='arc' turns a bar held across its axis: it needs closing='across' "
+                             "and hold_yaw_closed")
         self.spec, self.table_z = spec, table_z
         self.R_prev: np.ndarray | None = None if R_base_tcp_start is None else np.asarray(R_base_tcp_start, float)
         self.closed_prev = False
         self.sent = False
+        self.arc: ArcWrist | None = None  # while closed with ``closed_wrist="arc"``
+        self.R_close: np.ndarray | None = None
 
     @classmethod
     def for_observation(cls, spec: GraspSpec, obs) -> "Retargeter":
@@ -109,8 +151,23 @@ class Retargeter:
         if not self.sent:  # the start orientation picks the sign only: a first action already closed holds nothing
             a = a.copy()
             a[6] = -1.0
-        T, _ = tcp_from_action(a, self.spec, self.R_prev, self.table_z, self.closed_prev)
         closed = bool(action_base[6] > 0)
+        if self.spec.closed_wrist == "arc" and closed and self.closed_prev and self.arc is not None:
+            # the held orientation is the close's; turned about the bar by the arc swept since, the TCP kept at the
+            # pad offset past the fingertips' midpoint along the turned approach
+            T, _ = tcp_from_action(a, self.spec, self.R_close, self.table_z, True)
+            mid = 0.5 * (a[:3] + a[3:6])
+            R = rotation_about(self.arc.axis, self.arc.turn(mid)) @ self.R_close
+            T[:3, :3] = R
+            T[:3, 3] += self.spec.pad_offset_m * (R[:, 2] - self.R_close[:, 2])
+            T[2, 3] = max(T[2, 3], self.table_z + self.spec.min_height_m)
+        else:
+            T, _ = tcp_from_action(a, self.spec, self.R_prev, self.table_z, self.closed_prev)
+            if self.spec.closed_wrist == "arc" and closed:  # the close: the bar's axis is the TCP's x
+                self.R_close = T[:3, :3].copy()
+                self.arc = ArcWrist(0.5 * (a[:3] + a[3:6]), self.R_close[:, 0])
+            elif not closed:
+                self.arc = None
         self.R_prev, self.closed_prev, self.sent = T[:3, :3], closed, True
         return T, closed
 
@@ -156,6 +213,8 @@ class ControlParams:
     # seen nothing to imitate (the fruit's: it rises 20 cm after the release, as they do, then comes down
     # again onto the bowl)
     policy_steps: int = 0
+    # the wrist while the gripper is shut (``GraspSpec.closed_wrist``: "held" or "arc"); "": the task's grasp spec's
+    closed_wrist: str = ""
 
 
 class Pacer:

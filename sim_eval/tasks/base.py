@@ -149,6 +149,10 @@ class GraspSpec:
     # while the gripper is closed the TCP is commanded this much lower: a position-controlled arm presses a held
     # tool onto a surface by aiming past it (a person's push is not in their fingertip positions); 0: no press
     press_m: float = 0.0
+    # while closed: "held" (the orientation of the close, ``hold_yaw_closed``) or "arc" (a handle grasped across its
+    # bar, ``closing="across"``: the wrist turns about the bar's axis by the angle the handle has swept about a hinge
+    # parallel to it, read from the commanded path, ``control.ArcWrist``)
+    closed_wrist: str = "held"
 
 
 @dataclass(frozen=True)

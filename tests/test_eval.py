@@ -994,3 +994,57 @@ def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth
     read_wrong = read.copy()
     read_wrong[:2] = true[:2] * 1.4  # no pair reads right: the placements from any pair float or sink
     assert best_upright_pair(shape, read_wrong, depth, cam, up_shape, up_cam, p) is None
+
+
+def test_an_upright_object_is_placed_where_most_of_its_scattered_readings_agree():
+    """The ray-cast box of the pair test, five of its nine readings 2.5 cm off the truth each way (the pairs' lengths
+    then off by up to 5 cm) and four matched elsewhere. The consensus placement (each pair's upright placement refitted
+    on the readings within 4 cm of it) takes the five as its inliers; their points lie within 2.5 cm of the truth and
+    every point within 5 cm (the five are all at its front: the yaw takes their scatter), the depth supporting it; with three right readings, or on the empty table's depth, nothing is placed. ``upright_fit`` is
+    exact on exact readings at any yaw."""
+    from geometry.camera import Camera
+    from sim_eval.robot.perception import PixelFitParams, consensus_upright, upright_fit
+
+    cam = Camera("pinhole", 320, 240, (250.0, 250.0, 160.0, 120.0))
+    tilt = np.radians(50.0)
+    R_cam_world = np.array([[1, 0, 0], [0, -np.sin(tilt), -np.cos(tilt)], [0, np.cos(tilt), -np.sin(tilt)]])
+    up_cam = R_cam_world @ [0.0, 0.0, 1.0]
+    table_point = np.array([0.0, 0.0, 1.0])
+    half = np.array([0.16, 0.20, 0.13])
+    yaw = np.radians(25.0)
+    R_world_box = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    T_cam_box = np.eye(4)
+    T_cam_box[:3, :3] = R_cam_world @ R_world_box
+    T_cam_box[:3, 3] = table_point + half[2] * up_cam
+    shape = np.array([[-0.14, -0.18, 0.13], [0.14, -0.18, 0.13], [-0.14, 0.18, 0.13], [0.14, 0.18, 0.13],
+                      [0.0, 0.0, 0.13], [-0.12, -0.20, 0.0], [0.12, -0.20, 0.0], [-0.12, -0.20, 0.08],
+                      [0.12, -0.20, -0.08]])
+    true = shape @ T_cam_box[:3, :3].T + T_cam_box[:3, 3]
+    depth = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point))
+    up_shape = np.array([0.0, 0.0, 1.0])
+
+    shape_up = shape @ R_cam_world.T  # the box's frame is upright in the world: its shape stood up in the phone frame
+    for y in np.radians([-120.0, 0.0, 40.0]):
+        Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+        moved = (shape @ Rz.T) @ R_cam_world.T + [0.1, -0.05, 0.9]
+        assert np.allclose(upright_fit(shape_up, moved, np.arange(9), up_cam), moved, atol=1e-9)
+
+    rng = np.random.default_rng(5)
+    right = [0, 1, 5, 6, 7]
+    offsets = rng.normal(size=(5, 3))
+    read = true * (1.0 + rng.uniform(0.3, 0.8, (9, 1)))  # matched on the wall behind, further along
+    read[right] = true[right] + 0.025 * offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+    p = PixelFitParams(pairs=True, consensus=True)
+    found = consensus_upright(shape, read, depth, cam, up_shape, up_cam, p)
+    assert found is not None
+    P, note = found
+    assert sorted(note["inliers"]) == right, note
+    assert note["support"] >= p.consensus_min_support and note["contradicting"] <= p.pair_max_contradicting
+    err = np.linalg.norm(P - true, axis=1)
+    assert err[right].max() < 0.025 and err.max() < 0.05, err  # the far side turned by the front's scatter
+
+    three = read.copy()
+    three[[6, 7]] = true[[6, 7]] * 1.5
+    assert consensus_upright(shape, three, depth, cam, up_shape, up_cam, p) is None
+    empty = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point), with_box=False)
+    assert consensus_upright(shape, read, empty, cam, up_shape, up_cam, p) is None

@@ -421,6 +421,16 @@ class PixelFitParams:
     pair_contradict_m: float = 0.05
     pair_min_support: int = 5
     pair_max_contradicting: int = 1
+    # not in the paper: where no pair passes (its readings' distance off the shape's by more than the tolerance:
+    # the readings of a foreshortened face scatter 2-6 cm), each pair's upright placement is refitted on the readings
+    # within consensus_m of it (yaw and position, least squares, three rounds: ``upright_fit``). The placement most
+    # readings agree with (then the fewest contradicting, then the smallest residual) is kept where at least
+    # consensus_min_inliers readings agree, the depth supports at least consensus_min_support of its points and
+    # contradicts at most pair_max_contradicting. Off: the object is refused as before
+    consensus: bool = False
+    consensus_m: float = 0.04
+    consensus_min_inliers: int = 4
+    consensus_min_support: int = 4
 
 
 def place_by_pixels(shape: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
@@ -545,6 +555,59 @@ def best_upright_pair(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, ca
     return best
 
 
+def upright_fit(shape_up: np.ndarray, read: np.ndarray, idx: np.ndarray, up_cam: np.ndarray) -> np.ndarray:
+    """The points (n, 3), phone frame, of an object's shape already standing upright (``shape_up`` (n, 3), its up
+    axis along ``up_cam`` (3,) unit) turned about ``up_cam`` and moved to fit its points ``idx`` to their readings
+    ``read`` (n, 3) in the least-squares sense (the yaw from the points' horizontal offsets about their centroids,
+    the translation from the centroids)."""
+    n = np.asarray(up_cam, float)
+    A, B = shape_up[idx], read[idx]
+    ca, cb = A.mean(0), B.mean(0)
+    flat = np.eye(3) - np.outer(n, n)
+    a, b = (A - ca) @ flat.T, (B - cb) @ flat.T
+    yaw = np.arctan2(float(np.sum(np.cross(a, b) @ n)), float(np.sum(a * b)))
+    K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
+    Rz = np.eye(3) + np.sin(yaw) * K + (1 - np.cos(yaw)) * K @ K
+    return shape_up @ Rz.T + (cb - Rz @ ca)
+
+
+def consensus_upright(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, camera: Camera, up_shape: np.ndarray,
+                      up_cam: np.ndarray, p: PixelFitParams) -> tuple[np.ndarray, dict] | None:
+    """An upright object's placement (n, 3) that the most of its readings ``read`` (n, 3; NaN rows unread) agree
+    with (within ``p.consensus_m``): from each pair of read points ``p.pair_min_separation_m`` or more apart in its
+    ``shape`` (n, 3), the upright placement (``place_upright_by_pair``) refitted on the readings that agree with it
+    (``upright_fit``, three rounds). Kept, with a note, where ``p.consensus_min_inliers`` or more readings agree
+    and the phone's ``depth`` supports at least ``p.consensus_min_support`` of its points and contradicts at most
+    ``p.pair_max_contradicting`` (``depth_support``); else None."""
+    n_up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    shape_up = shape @ upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n_up).T
+    ok = np.flatnonzero(np.isfinite(read).all(1))
+    best = None
+    for a in range(len(ok)):
+        for b in range(a + 1, len(ok)):
+            i, j = int(ok[a]), int(ok[b])
+            if np.linalg.norm(shape_up[j] - shape_up[i]) < p.pair_min_separation_m:
+                continue
+            P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
+            for _ in range(3):
+                with np.errstate(invalid="ignore"):
+                    inl = np.flatnonzero(np.linalg.norm(P - read, axis=1) <= p.consensus_m)
+                if len(inl) < 2:
+                    break
+                P = upright_fit(shape_up, read, inl, n_up)
+            with np.errstate(invalid="ignore"):
+                d = np.linalg.norm(P - read, axis=1)
+            inl = np.flatnonzero(d <= p.consensus_m)
+            sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
+            key = (len(inl), -con, -float(d[inl].mean()) if len(inl) else -np.inf)
+            if best is None or key > best[0]:
+                best = (key, P, {"inliers": [int(k) for k in inl], "support": sup, "contradicting": con})
+    if (best is None or len(best[2]["inliers"]) < p.consensus_min_inliers
+            or best[2]["support"] < p.consensus_min_support or best[2]["contradicting"] > p.pair_max_contradicting):
+        return None
+    return best[1], best[2]
+
+
 def pixel_agreement(placed: np.ndarray, uv: np.ndarray, points_cam: np.ndarray, camera: Camera,
                     p: PixelFitParams) -> int:
     """How many of an object's points agree with its placement ``placed`` (n, 3): matched (``uv`` (n, 2)) and
@@ -568,7 +631,8 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
     per object, both counts and which was kept. Given ``T_base_cam`` (4, 4), an object that stood upright in the
     demonstrations (``store_up_axes``) is placed upright on the table (``p.upright``); with the phone's ``depth``
     (H, W) too, one that fits its pixels nowhere is placed from a pair of its readings where ``p.pairs`` says so
-    (``best_upright_pair``; its note then holds ``by_pair``)."""
+    (``best_upright_pair``; its note then holds ``by_pair``), or, failing that, from the readings most agree with
+    where ``p.consensus`` says so (``consensus_upright``; ``by_consensus``)."""
     from stages.shapes import ShapeParams, _fit
 
     p = p or PixelFitParams()
@@ -601,6 +665,11 @@ def fit_to_pixels(pts: PhonePoints, camera: Camera, store_path: Path, p: PixelFi
             if found is not None:
                 out[idx] = found[0]
                 notes[obj]["by_pair"] = found[1]
+            elif p.consensus:
+                found = consensus_upright(sh.points, read, depth, camera, ups[obj], up_cam, p)
+                if found is not None:
+                    out[idx] = found[0]
+                    notes[obj]["by_consensus"] = found[1]
     return PhonePoints(out, pts.names, pts.uv, pts.confidence, {**pts.groups, "pixel_fit": notes})
 
 
@@ -757,7 +826,8 @@ def check_points(pts: PhonePoints, T_base_cam: np.ndarray, table_z_base: float =
                 if isinstance(d, dict) and d.get("shape_agreement") == 0.0]
     if p.min_agreeing:
         counts = pts.groups.get("pixel_fit", {})
-        agreeing = {obj: max(d["agree_pixels"], d["agree_readings"]) for obj, d in counts.items() if "by_pair" not in d}
+        agreeing = {obj: max(d["agree_pixels"], d["agree_readings"]) for obj, d in counts.items()
+                    if "by_pair" not in d and "by_consensus" not in d}
         why += [f"{obj} fits its pixels nowhere ({n} points agree)"
                 for obj, n in agreeing.items() if n < p.min_agreeing]
     if not np.isfinite(pts.points_cam).all():  # a group not found that no mean shape could put back

@@ -944,17 +944,15 @@ def _box_depth(cam, T_cam_box: np.ndarray, half: np.ndarray, table_n: np.ndarray
     return (t * rays[:, 2]).reshape(cam.height, cam.width)
 
 
-def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth_supports():
-    """An upright box (an oven, 32 x 40 x 26 cm) on a table seen obliquely, ray-cast depth. Two of its nine
-    points read right (its top's front corners), the other seven matched elsewhere. Placed upright from each
-    pair of readings, the right pair's placement is the truth (within 1 mm) and the depth supports it; the
-    placements from wrong pairs are not kept. On the empty table's depth every placement floats in front of
-    the table and none is kept. From exact readings the placement is exact, whatever the yaw."""
+def _oblique_box():
+    """An upright box (an oven, 32 x 40 x 26 cm, turned 25 deg) on a table that the phone sees 50 deg down: the camera,
+    R_cam_world (3, 3), T_cam_box (4, 4), its nine points in its frame and in the phone's (9, 3), and the ray-cast
+    depth (H, W) with it and of the empty table. The front faces the phone (-y in the box's frame), the points inset
+    on the visible faces."""
     from geometry.camera import Camera
-    from sim_eval.robot.perception import PixelFitParams, best_upright_pair, place_upright_by_pair
 
     cam = Camera("pinhole", 320, 240, (250.0, 250.0, 160.0, 120.0))
-    tilt = np.radians(50.0)  # the phone looks down at the table 50 deg
+    tilt = np.radians(50.0)
     R_cam_world = np.array([[1, 0, 0], [0, -np.sin(tilt), -np.cos(tilt)], [0, np.cos(tilt), -np.sin(tilt)]])
     up_cam = R_cam_world @ [0.0, 0.0, 1.0]
     table_point = np.array([0.0, 0.0, 1.0])  # a point of the table, phone frame
@@ -964,12 +962,25 @@ def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth
     T_cam_box = np.eye(4)
     T_cam_box[:3, :3] = R_cam_world @ R_world_box
     T_cam_box[:3, 3] = table_point + half[2] * up_cam
-    # the front faces the phone (-y in the box's frame, the phone's side), points inset on the visible faces
     shape = np.array([[-0.14, -0.18, 0.13], [0.14, -0.18, 0.13], [-0.14, 0.18, 0.13], [0.14, 0.18, 0.13],
                       [0.0, 0.0, 0.13], [-0.12, -0.20, 0.0], [0.12, -0.20, 0.0], [-0.12, -0.20, 0.08],
                       [0.12, -0.20, -0.08]])
     true = shape @ T_cam_box[:3, :3].T + T_cam_box[:3, 3]
-    depth = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point))
+    d = float(up_cam @ table_point)
+    return (cam, R_cam_world, T_cam_box, shape, true, _box_depth(cam, T_cam_box, half, up_cam, d),
+            _box_depth(cam, T_cam_box, half, up_cam, d, with_box=False))
+
+
+def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth_supports():
+    """An upright box (an oven, 32 x 40 x 26 cm) on a table seen obliquely, ray-cast depth. Two of its nine
+    points read right (its top's front corners), the other seven matched elsewhere. Placed upright from each
+    pair of readings, the right pair's placement is the truth (within 1 mm) and the depth supports it; the
+    placements from wrong pairs are not kept. On the empty table's depth every placement floats in front of
+    the table and none is kept. From exact readings the placement is exact, whatever the yaw."""
+    from sim_eval.robot.perception import PixelFitParams, best_upright_pair, place_upright_by_pair
+
+    cam, R_cam_world, T_cam_box, shape, true, depth, empty = _oblique_box()
+    up_cam = R_cam_world @ [0.0, 0.0, 1.0]
     assert np.isfinite(depth).all()
 
     up_shape = np.array([0.0, 0.0, 1.0])
@@ -989,7 +1000,6 @@ def test_an_upright_object_is_placed_from_the_one_pair_of_its_readings_the_depth
     assert note["support"] >= p.pair_min_support and note["contradicting"] <= p.pair_max_contradicting
     assert np.max(np.linalg.norm(P - true, axis=1)) < 0.005
 
-    empty = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point), with_box=False)
     assert best_upright_pair(shape, read, empty, cam, up_shape, up_cam, p) is None
     read_wrong = read.copy()
     read_wrong[:2] = true[:2] * 1.4  # no pair reads right: the placements from any pair float or sink
@@ -1002,25 +1012,10 @@ def test_an_upright_object_is_placed_where_most_of_its_scattered_readings_agree(
     on the readings within 4 cm of it) takes the five as its inliers; their points lie within 2.5 cm of the truth and
     every point within 5 cm (the five are all at its front: the yaw takes their scatter), the depth supporting it; with three right readings, or on the empty table's depth, nothing is placed. ``upright_fit`` is
     exact on exact readings at any yaw."""
-    from geometry.camera import Camera
     from sim_eval.robot.perception import PixelFitParams, consensus_upright, upright_fit
 
-    cam = Camera("pinhole", 320, 240, (250.0, 250.0, 160.0, 120.0))
-    tilt = np.radians(50.0)
-    R_cam_world = np.array([[1, 0, 0], [0, -np.sin(tilt), -np.cos(tilt)], [0, np.cos(tilt), -np.sin(tilt)]])
+    cam, R_cam_world, T_cam_box, shape, true, depth, empty = _oblique_box()
     up_cam = R_cam_world @ [0.0, 0.0, 1.0]
-    table_point = np.array([0.0, 0.0, 1.0])
-    half = np.array([0.16, 0.20, 0.13])
-    yaw = np.radians(25.0)
-    R_world_box = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    T_cam_box = np.eye(4)
-    T_cam_box[:3, :3] = R_cam_world @ R_world_box
-    T_cam_box[:3, 3] = table_point + half[2] * up_cam
-    shape = np.array([[-0.14, -0.18, 0.13], [0.14, -0.18, 0.13], [-0.14, 0.18, 0.13], [0.14, 0.18, 0.13],
-                      [0.0, 0.0, 0.13], [-0.12, -0.20, 0.0], [0.12, -0.20, 0.0], [-0.12, -0.20, 0.08],
-                      [0.12, -0.20, -0.08]])
-    true = shape @ T_cam_box[:3, :3].T + T_cam_box[:3, 3]
-    depth = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point))
     up_shape = np.array([0.0, 0.0, 1.0])
 
     shape_up = shape @ R_cam_world.T  # the box's frame is upright in the world: its shape stood up in the phone frame
@@ -1046,5 +1041,4 @@ def test_an_upright_object_is_placed_where_most_of_its_scattered_readings_agree(
     three = read.copy()
     three[[6, 7]] = true[[6, 7]] * 1.5
     assert consensus_upright(shape, three, depth, cam, up_shape, up_cam, p) is None
-    empty = _box_depth(cam, T_cam_box, half, up_cam, float(up_cam @ table_point), with_box=False)
     assert consensus_upright(shape, read, empty, cam, up_shape, up_cam, p) is None

@@ -71,6 +71,11 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0,
     return make_T(np.stack([x, y, z], -1), np.broadcast_to(eye, z.shape))
 
 
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation (3, 3) by ``angle`` (rad) about the unit vector ``axis`` (3,), right-handed."""
+    return Rotation.from_rotvec(float(angle) * np.asarray(axis, float)).as_matrix()
+
+
 def rot_angle_deg(R: np.ndarray) -> np.ndarray:
     """Rotation angle (degrees) of (..., 3, 3)."""
     c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0

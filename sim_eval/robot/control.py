@@ -83,13 +83,6 @@ def tcp_from_action(action_base: np.ndarray, spec: GraspSpec, R_prev: np.ndarray
     return se3.make_T(R, p), bool(action_base[6] > 0)
 
 
-def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
-    """The rotation (3, 3) by ``angle`` (rad) about the unit ``axis`` (3,) (Rodrigues)."""
-    a = np.asarray(axis, float)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
 class ArcWrist:
     """The wrist turned with a handle held across its bar (``GraspSpec.closed_wrist="arc"``). A bar grasped across
     its axis (the TCP's x at the close) that a hinge parallel to it carries round turns with the door: a gripper
@@ -157,7 +150,7 @@ class Retargeter:
             # pad offset past the fingertips' midpoint along the turned approach
             T, _ = tcp_from_action(a, self.spec, self.R_close, self.table_z, True)
             mid = 0.5 * (a[:3] + a[3:6])
-            R = rotation_about(self.arc.axis, self.arc.turn(mid)) @ self.R_close
+            R = se3.rotation_about(self.arc.axis, self.arc.turn(mid)) @ self.R_close
             T[:3, :3] = R
             T[:3, 3] += self.spec.pad_offset_m * (R[:, 2] - self.R_close[:, 2])
             T[2, 3] = max(T[2, 3], self.table_z + self.spec.min_height_m)

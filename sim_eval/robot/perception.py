@@ -506,9 +506,7 @@ def place_upright_by_pair(shape: np.ndarray, i: int, j: int, read_i: np.ndarray,
     R0 = upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n)
     flat = np.eye(3) - np.outer(n, n)
     a, b = flat @ (R0 @ (shape[j] - shape[i])), flat @ (np.asarray(read_j) - np.asarray(read_i))
-    yaw = np.arctan2(n @ np.cross(a, b), a @ b)
-    K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
-    R = (np.eye(3) + np.sin(yaw) * K + (1 - np.cos(yaw)) * K @ K) @ R0
+    R = se3.rotation_about(n, np.arctan2(n @ np.cross(a, b), a @ b)) @ R0
     t = 0.5 * (np.asarray(read_i) + np.asarray(read_j)) - R @ (0.5 * (shape[i] + shape[j]))
     return shape @ R.T + t
 
@@ -526,6 +524,23 @@ def depth_support(placed: np.ndarray, depth: np.ndarray, camera: Camera, agree_m
         return int((vis & (np.abs(d) <= agree_m)).sum()), int((vis & (d > contradict_m)).sum())
 
 
+def _upright_frame(shape: np.ndarray, up_shape: np.ndarray, up_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The table's unit normal (3,), phone frame, and the object's ``shape`` (n, 3) stood upright along it (n, 3)."""
+    n_up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
+    return n_up, shape @ upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n_up).T
+
+
+def _separated_pairs(shape_up: np.ndarray, read: np.ndarray, min_separation_m: float):
+    """The pairs (i, j), i < j, of read points (``read`` (n, 3), NaN rows unread) at least ``min_separation_m``
+    apart in the object's shape (``shape_up`` (n, 3))."""
+    ok = np.flatnonzero(np.isfinite(read).all(1))
+    for a in range(len(ok)):
+        for b in range(a + 1, len(ok)):
+            i, j = int(ok[a]), int(ok[b])
+            if np.linalg.norm(shape_up[j] - shape_up[i]) >= min_separation_m:
+                yield i, j
+
+
 def best_upright_pair(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, camera: Camera, up_shape: np.ndarray,
                       up_cam: np.ndarray, p: PixelFitParams) -> tuple[np.ndarray, dict] | None:
     """Of the upright placements from each pair of an object's read points ``read`` (n, 3; NaN rows unread) whose
@@ -533,23 +548,17 @@ def best_upright_pair(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, ca
     and height difference within ``p.pair_length_tol_m``, the best by ``depth_support`` (most supporting less
     contradicting, then most supporting) if it has at least ``p.pair_min_support`` supporting and at most
     ``p.pair_max_contradicting`` contradicting points: its points (n, 3) and a note; else None."""
-    n_up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
-    R0 = upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n_up)
-    ok = np.flatnonzero(np.isfinite(read).all(1))
+    n_up, shape_up = _upright_frame(shape, up_shape, up_cam)
     best = None
-    for a in range(len(ok)):
-        for b in range(a + 1, len(ok)):
-            i, j = int(ok[a]), int(ok[b])
-            ds, dr = R0 @ (shape[j] - shape[i]), read[j] - read[i]
-            if np.linalg.norm(ds) < p.pair_min_separation_m:
-                continue
-            if (abs(np.linalg.norm(dr) - np.linalg.norm(ds)) > p.pair_length_tol_m
-                    or abs(dr @ n_up - ds @ n_up) > p.pair_length_tol_m):
-                continue
-            P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
-            sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
-            if best is None or (sup - con, sup) > (best[1]["support"] - best[1]["contradicting"], best[1]["support"]):
-                best = (P, {"pair": [i, j], "support": sup, "contradicting": con})
+    for i, j in _separated_pairs(shape_up, read, p.pair_min_separation_m):
+        ds, dr = shape_up[j] - shape_up[i], read[j] - read[i]
+        if (abs(np.linalg.norm(dr) - np.linalg.norm(ds)) > p.pair_length_tol_m
+                or abs(dr @ n_up - ds @ n_up) > p.pair_length_tol_m):
+            continue
+        P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
+        sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
+        if best is None or (sup - con, sup) > (best[1]["support"] - best[1]["contradicting"], best[1]["support"]):
+            best = (P, {"pair": [i, j], "support": sup, "contradicting": con})
     if best is None or best[1]["support"] < p.pair_min_support or best[1]["contradicting"] > p.pair_max_contradicting:
         return None
     return best
@@ -565,9 +574,7 @@ def upright_fit(shape_up: np.ndarray, read: np.ndarray, idx: np.ndarray, up_cam:
     ca, cb = A.mean(0), B.mean(0)
     flat = np.eye(3) - np.outer(n, n)
     a, b = (A - ca) @ flat.T, (B - cb) @ flat.T
-    yaw = np.arctan2(float(np.sum(np.cross(a, b) @ n)), float(np.sum(a * b)))
-    K = np.array([[0.0, -n[2], n[1]], [n[2], 0.0, -n[0]], [-n[1], n[0], 0.0]])
-    Rz = np.eye(3) + np.sin(yaw) * K + (1 - np.cos(yaw)) * K @ K
+    Rz = se3.rotation_about(n, np.arctan2(float(np.sum(np.cross(a, b) @ n)), float(np.sum(a * b))))
     return shape_up @ Rz.T + (cb - Rz @ ca)
 
 
@@ -579,29 +586,23 @@ def consensus_upright(shape: np.ndarray, read: np.ndarray, depth: np.ndarray, ca
     (``upright_fit``, three rounds). Kept, with a note, where ``p.consensus_min_inliers`` or more readings agree
     and the phone's ``depth`` supports at least ``p.consensus_min_support`` of its points and contradicts at most
     ``p.pair_max_contradicting`` (``depth_support``); else None."""
-    n_up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
-    shape_up = shape @ upright_rotation(np.asarray(up_shape, float) / np.linalg.norm(up_shape), n_up).T
-    ok = np.flatnonzero(np.isfinite(read).all(1))
+    n_up, shape_up = _upright_frame(shape, up_shape, up_cam)
     best = None
-    for a in range(len(ok)):
-        for b in range(a + 1, len(ok)):
-            i, j = int(ok[a]), int(ok[b])
-            if np.linalg.norm(shape_up[j] - shape_up[i]) < p.pair_min_separation_m:
-                continue
-            P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
-            for _ in range(3):
-                with np.errstate(invalid="ignore"):
-                    inl = np.flatnonzero(np.linalg.norm(P - read, axis=1) <= p.consensus_m)
-                if len(inl) < 2:
-                    break
-                P = upright_fit(shape_up, read, inl, n_up)
+    for i, j in _separated_pairs(shape_up, read, p.pair_min_separation_m):
+        P = place_upright_by_pair(shape, i, j, read[i], read[j], up_shape, up_cam)
+        for _ in range(3):
             with np.errstate(invalid="ignore"):
-                d = np.linalg.norm(P - read, axis=1)
-            inl = np.flatnonzero(d <= p.consensus_m)
-            sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
-            key = (len(inl), -con, -float(d[inl].mean()) if len(inl) else -np.inf)
-            if best is None or key > best[0]:
-                best = (key, P, {"inliers": [int(k) for k in inl], "support": sup, "contradicting": con})
+                inl = np.flatnonzero(np.linalg.norm(P - read, axis=1) <= p.consensus_m)
+            if len(inl) < 2:
+                break
+            P = upright_fit(shape_up, read, inl, n_up)
+        with np.errstate(invalid="ignore"):
+            d = np.linalg.norm(P - read, axis=1)
+        inl = np.flatnonzero(d <= p.consensus_m)
+        sup, con = depth_support(P, depth, camera, p.agree_m, p.pair_contradict_m)
+        key = (len(inl), -con, -float(d[inl].mean()) if len(inl) else -np.inf)
+        if best is None or key > best[0]:
+            best = (key, P, {"inliers": [int(k) for k in inl], "support": sup, "contradicting": con})
     if (best is None or len(best[2]["inliers"]) < p.consensus_min_inliers
             or best[2]["support"] < p.consensus_min_support or best[2]["contradicting"] > p.pair_max_contradicting):
         return None
